@@ -1,0 +1,61 @@
+"""Env throughput through EnvBase.step_and_maybe_reset (issue 2 benchmark).
+
+Prints env-steps/s and agent-steps/s for B in {64, 1024, 4096}, N in {3, 10}, M = 3,
+info_mode=graph, torch threads 1 and 2, and a raw-torch CW kernel (state @ Phi^T + burn) beside it.
+Usage: python benchmarks/env_throughput.py [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from spacemarl.envs import make_env
+
+
+def time_env(b: int, n: int, steps: int, info_mode: str = "graph") -> float:
+    env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=b, info_mode=info_mode, seed=0)
+    gen = torch.Generator().manual_seed(0)
+    actions = torch.randint(0, 5, (16, b, n), generator=gen)
+    td = env.reset()
+    with torch.no_grad():
+        for k in range(20):
+            td.set(("agents", "action"), actions[k % 16])
+            _, td = env.step_and_maybe_reset(td)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            td.set(("agents", "action"), actions[k % 16])
+            _, td = env.step_and_maybe_reset(td)
+        return b * steps / (time.perf_counter() - t0)
+
+
+def time_raw_kernel(b: int, n: int, steps: int) -> float:
+    env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=1, info_mode="local")
+    phi_t, table = env._phi_t, env._burn_table
+    state = torch.zeros(b * n, 4)
+    actions = torch.randint(0, 5, (16, b * n))
+    t0 = time.perf_counter()
+    for k in range(steps):
+        state = torch.addmm(table[actions[k % 16]], state, phi_t)
+    return b * steps / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer steps (a rough number)")
+    args = ap.parse_args()
+    print(f"torch {torch.__version__}, info_mode=graph, M=3, cw rendezvous")
+    print(f"{'threads':>7} {'B':>5} {'N':>3} {'env-steps/s':>12} {'agent-steps/s':>14} {'raw CW kernel':>14}")
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        for n in (3, 10):
+            for b in (64, 1024, 4096):
+                steps = max(50, int((300 if args.quick else 1500) * 64 / max(b, 64) ** 0.7))
+                rate = time_env(b, n, steps)
+                raw = time_raw_kernel(b, n, steps)
+                print(f"{threads:>7} {b:>5} {n:>3} {rate:>12.3g} {rate * n:>14.3g} {raw:>14.3g}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

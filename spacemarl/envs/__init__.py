@@ -1,0 +1,9 @@
+"""Batched TorchRL environments for multi-satellite control."""
+from spacemarl.envs.config import EnvConfig
+from spacemarl.envs.factory import env_from_config, make_env
+from spacemarl.envs.graph import to_pyg_batch
+from spacemarl.envs.metrics import METRIC_NAMES, finished_episodes, summarise
+from spacemarl.envs.satellite_env import ENTITY_TYPES, SatelliteEnv
+
+__all__ = ["EnvConfig", "make_env", "env_from_config", "SatelliteEnv", "to_pyg_batch", "METRIC_NAMES",
+           "ENTITY_TYPES", "finished_episodes", "summarise"]

@@ -1,0 +1,58 @@
+"""Vectorised rejection sampling of reset positions with minimum separations (SPEC 1).
+
+All worlds and entities are sampled at once. Every round, each point that is too close to a
+point of lower index (or to a fixed point) is redrawn; the lowest-index point never moves, so
+the procedure terminates like sequential placement but runs as a handful of batched rounds.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from spacemarl.errors import ConfigError
+
+MAX_ROUNDS = 1000
+PACKING_DENSITY = math.pi / (2.0 * math.sqrt(3.0))  # hexagonal packing, the densest in the plane
+
+
+def check_packable(count: int, half_width: float, separation: float, what: str) -> None:
+    """Clear error when ``count`` discs of diameter ``separation`` cannot fit the square arena."""
+    if count <= 1 or separation <= 0:
+        return
+    side = 2.0 * half_width + separation
+    capacity = PACKING_DENSITY * side * side / (math.pi * (separation / 2.0) ** 2)
+    if count > capacity:
+        raise ConfigError(
+            f"{count} {what} cannot be {separation} km apart inside a {2 * half_width:g} km square "
+            f"(at most about {int(capacity)} fit); use fewer entities or a smaller separation")
+
+
+def sample_separated(n_worlds: int, count: int, half_width: float, separation: torch.Tensor,
+                     generator: torch.Generator, dtype: torch.dtype, device: torch.device,
+                     fixed: torch.Tensor | None = None, fixed_separation: float = 0.0) -> torch.Tensor:
+    """Draw [n_worlds, count, 2] points in U(-half_width, half_width)^2.
+
+    ``separation`` [count, count]: minimum distance required between points i and j (0: none).
+    ``fixed`` [n_worlds, F, 2]: points already placed that every new point must keep
+    ``fixed_separation`` from.
+    """
+    def draw() -> torch.Tensor:
+        u = torch.rand(n_worlds, count, 2, generator=generator, dtype=dtype, device=device)
+        return (2.0 * u - 1.0) * half_width
+
+    pts = draw()
+    if count == 0 or n_worlds == 0:
+        return pts
+    lower = torch.ones(count, count, dtype=torch.bool, device=device).tril(-1)  # [k, j]: j < k
+    sep = separation.to(dtype=dtype, device=device)
+    need = (sep > 0) & lower
+    for _ in range(MAX_ROUNDS):
+        bad = (torch.cdist(pts, pts) < sep).logical_and_(need).any(-1)
+        if fixed is not None and fixed.shape[1] > 0 and fixed_separation > 0:
+            bad |= (torch.cdist(pts, fixed) < fixed_separation).any(-1)
+        if not bool(bad.any()):
+            return pts
+        pts = torch.where(bad.unsqueeze(-1), draw(), pts)
+    raise ConfigError(f"could not place {count} entities with the required separations in {MAX_ROUNDS} "
+                      "rounds of rejection sampling; use fewer entities or smaller separations")

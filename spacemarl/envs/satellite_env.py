@@ -1,0 +1,362 @@
+"""Batched multi-satellite environment: B worlds x N agents, stepped at once (SPEC 1-4, 6).
+
+Entities are stored in one tensor, agents first, then landmarks (goals), then obstacles:
+``state`` [B, E, 4] = (x, y, vx, vy) in core units (L, tau). Nothing loops over worlds, agents
+or entities in ``_step`` or ``_reset``.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from spacemarl.envs import metrics as M
+from spacemarl.envs.config import EnvConfig
+from spacemarl.envs.dynamics import LinearStep, ground_step, orbit_step
+from spacemarl.envs.sampling import check_packable, sample_separated
+from spacemarl.envs.tasks import TaskTargets
+from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
+
+AGENT, GOAL, OBSTACLE, NOISE_AGENT = range(4)
+ENTITY_TYPES = ("agent", "goal", "obstacle", "noise_agent")
+NODE_FEATURES = 6  # [p_j - p_i, v_j - v_i, goal_j - p_i]
+# action -> unit thrust direction: 0 none, 1 +x, 2 -x, 3 +y, 4 -y
+ACTION_DIRECTIONS = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
+CODE_FAITHFUL_MEAN_MOTION = 1.157e-6  # the public code's n, in its own time unit (SPEC 1)
+
+
+class SatelliteEnv(EnvBase):
+    """TorchRL env over ``cfg.num_envs`` worlds; see :func:`spacemarl.envs.make_env`."""
+
+    metric_names = M.METRIC_NAMES
+    entity_types = ENTITY_TYPES
+
+    def __init__(self, cfg: EnvConfig, seed: int | None = 0, dtype: torch.dtype = torch.float32,
+                 device: str | torch.device = "cpu"):
+        cfg.validate()
+        super().__init__(batch_size=torch.Size([cfg.num_envs]), device=torch.device(device))
+        self.cfg = cfg
+        self.dtype = dtype
+        self.units = Units(cfg.length_unit_km, cfg.time_unit_s)
+        self.n_agents, self.n_landmarks, self.n_obstacles = cfg.n_agents, cfg.n_landmarks, cfg.n_obstacles
+        self.n_entities = cfg.n_entities
+        self.steps_per_episode = cfg.steps_per_episode
+        self._rng = torch.Generator(device=self.device)
+        self._build_constants()
+        self._check_feasible()
+        self._build_specs()
+        self._allocate_state()
+        self.set_seed(0 if seed is None else seed)
+
+    # ------------------------------------------------------------------ construction
+    def _build_constants(self) -> None:
+        cfg, dev, dt = self.cfg, self.device, self.dtype
+        L = self.units.length_km
+        self.dt = self.units.to_core_time(cfg.dt_s)
+        self.accel = self.units.to_core_accel(cfg.thrust_n / cfg.mass_kg)
+        self.delta_v_per_burn_mps = cfg.thrust_n / cfg.mass_kg * cfg.dt_s
+        self.rho = cfg.sensing_radius_km / L
+        self.collision_dist = cfg.collision_distance_km / L
+        self.goal_radius = cfg.goal_radius_km / L
+        if cfg.physics == "code_faithful":
+            self.mean_motion = CODE_FAITHFUL_MEAN_MOTION
+        else:
+            self.mean_motion = mean_motion_rad_s(cfg.altitude_km) * self.units.time_s
+        self.c_j2 = schweighart_sedwick_c(cfg.altitude_km, cfg.inclination_deg) if cfg.dynamics == "cw_j2" else 1.0
+        if cfg.dynamics == "ground":
+            self.linear: LinearStep = ground_step(cfg.ground_damping, self.dt)
+        else:
+            self.linear = orbit_step(self.mean_motion, self.c_j2, self.dt)
+        self._phi_t = self.linear.phi.T.to(dt).to(dev).contiguous()
+        gamma_t = self.linear.gamma.T.to(dt).to(dev)
+        self._gamma_t = gamma_t.contiguous()
+        directions = torch.tensor(ACTION_DIRECTIONS, dtype=dt, device=dev) * self.accel
+        self._burn_table = directions @ gamma_t  # [5, 4]: state increment of each action
+        n, e = self.n_agents, self.n_entities
+        ent = torch.arange(e, device=dev)
+        is_agent = ent < n
+        is_obstacle = ent >= n + self.n_landmarks
+        self._types = torch.where(is_agent, AGENT, torch.where(is_obstacle, OBSTACLE, GOAL))
+        noise = torch.tensor(cfg.noise_per_agent(), dtype=dt, device=dev)
+        self._noise_sigma = noise.view(1, n, 1) if bool((noise > 0).any()) else None
+        if cfg.noise_agent_type:
+            self._types[:n] = torch.where(noise > 0, NOISE_AGENT, AGENT)
+        not_self = ent.view(1, -1) != torch.arange(n, device=dev).view(-1, 1)  # [N, E]
+        self._collide_mask = not_self & (is_agent | is_obstacle).view(1, -1)
+        self._agent_agent = not_self & is_agent.view(1, -1)
+        # goal_sharing=False hides other agents' goals: keep own goal and non-agent entities.
+        self._goal_keep = (~self._agent_agent).to(dt).view(1, n, e, 1)
+        others = [j for i in range(n) for j in range(e) if j != i]
+        self._others_flat = torch.tensor(others, dtype=torch.long, device=dev).view(n, e - 1)
+        self.targets = TaskTargets(cfg.task, n, cfg.formation_radius_km / L, dt, dev)
+        g = self.n_landmarks
+        self._passive = slice(n, n + g + self.n_obstacles) if cfg.goal_motion == "natural" and cfg.obstacle_motion == "natural" \
+            else slice(n, n + g) if cfg.goal_motion == "natural" \
+            else slice(n + g, e) if cfg.obstacle_motion == "natural" else None
+        if cfg.dynamics == "ground":
+            self._passive = None  # no drift on the ground: passive entities start and stay at rest
+        goal_sep = torch.full((g + self.n_obstacles,) * 2, cfg.goal_separation_km / L, dtype=dt)
+        goal_sep[g:, g:] = 0.0  # obstacles need not avoid each other
+        self._target_sep = goal_sep
+        self._agent_sep = torch.full((n, n), cfg.agent_separation_km / L, dtype=dt)
+
+    def _check_feasible(self) -> None:
+        cfg, L = self.cfg, self.units.length_km
+        check_packable(self.n_landmarks, cfg.target_spawn_km / L, cfg.goal_separation_km / L, "goals")
+        check_packable(self.n_agents + self.n_obstacles, cfg.agent_spawn_km / L, cfg.agent_separation_km / L,
+                       "agents and obstacles")
+
+    def _build_specs(self) -> None:
+        b, n, e, dev, dt = self.batch_size[0], self.n_agents, self.n_entities, self.device, self.dtype
+        obs_dim = 6 + (2 * (e - 1) if self.cfg.info_mode == "global" else 0)
+        agents = {"observation": Unbounded((b, n, obs_dim), dtype=dt, device=dev)}
+        if self.cfg.info_mode == "graph":
+            agents["node_features"] = Unbounded((b, n, e, NODE_FEATURES), dtype=dt, device=dev)
+            agents["node_type"] = Categorical(len(ENTITY_TYPES), shape=(b, n, e), dtype=torch.long, device=dev)
+            agents["edge_mask"] = Binary(n=e, shape=(b, n, e), dtype=torch.bool, device=dev)
+            agents["edge_dist"] = Unbounded((b, n, e), dtype=dt, device=dev)
+        self.observation_spec = Composite(
+            agents=Composite(agents, shape=(b, n), device=dev),
+            episode_metrics=Unbounded((b, len(M.METRIC_NAMES)), dtype=dt, device=dev),
+            shape=(b,), device=dev)
+        self.action_spec = Composite(
+            agents=Composite(action=Categorical(5, shape=(b, n), dtype=torch.long, device=dev), shape=(b, n), device=dev),
+            shape=(b,), device=dev)
+        self.reward_spec = Composite(
+            agents=Composite(reward=Unbounded((b, n, 1), dtype=dt, device=dev), shape=(b, n), device=dev),
+            shape=(b,), device=dev)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(b, 1), dtype=torch.bool, device=dev),
+            terminated=Categorical(2, shape=(b, 1), dtype=torch.bool, device=dev),
+            truncated=Categorical(2, shape=(b, 1), dtype=torch.bool, device=dev),
+            shape=(b,), device=dev)
+
+    def _allocate_state(self) -> None:
+        b, n, e, dev, dt = self.batch_size[0], self.n_agents, self.n_entities, self.device, self.dtype
+        self.state = torch.zeros(b, e, 4, dtype=dt, device=dev)
+        self.t = torch.zeros(b, dtype=torch.long, device=dev)
+        self.acc = torch.zeros(b, n, M.N_CHANNELS, dtype=dt, device=dev)
+        self.comm_edges = torch.zeros(b, dtype=dt, device=dev)
+        self.prev_contact = torch.zeros(b, n, e, dtype=torch.bool, device=dev)
+        self.goal_pos = torch.zeros(b, n, 2, dtype=dt, device=dev)
+        self.rel = torch.zeros(b, n, e, 2, dtype=dt, device=dev)
+        self.dist = torch.zeros(b, n, e, dtype=dt, device=dev)
+        self._node_type = self._types.view(1, 1, e).expand(b, n, e)
+        self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
+        self._traj: list[torch.Tensor] = []  # world 0's entity positions, for render_episode
+        self._traj_edges: list[torch.Tensor] = []
+
+    # ------------------------------------------------------------------ TorchRL API
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng.manual_seed(int(seed) if seed is not None else 0)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(-1)
+            if bool(mask.all()):
+                mask = None
+        idx = None if mask is None else mask.nonzero().squeeze(-1)
+        m = self.batch_size[0] if idx is None else idx.numel()
+        if m > 0:
+            fresh = self._sample_worlds(m)
+            if idx is None:
+                self.state.copy_(fresh)
+                self.t.zero_()
+                self.acc.zero_()
+                self.comm_edges.zero_()
+                self.prev_contact.zero_()
+            else:
+                self.state[idx] = fresh
+                self.t[idx] = 0
+                self.acc[idx] = 0
+                self.comm_edges[idx] = 0
+                self.prev_contact[idx] = False
+            if idx is None or bool((idx == 0).any()):
+                self._traj, self._traj_edges = [], []
+        out, _ = self._observe()
+        if m > 0 and (idx is None or bool((idx == 0).any())):
+            self._record_world0(out)
+        out["episode_metrics"] = self._no_metrics.clone()
+        false = torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device)
+        out["done"], out["terminated"], out["truncated"] = false, false.clone(), false.clone()
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        n = self.n_agents
+        action = tensordict.get(("agents", "action"))
+        if action.dim() == 3:  # one-hot
+            action = action.argmax(-1)
+        old_pos = self.state[:, :n, :2].clone()
+        inc = self._burn_table[action]
+        if self.cfg.dynamics == "ground" and self.cfg.contact_force > 0:
+            inc = inc + self._contact_accel() @ self._gamma_t
+        self.state[:, :n] = torch.addmm(inc.reshape(-1, 4), self.state[:, :n].reshape(-1, 4), self._phi_t).view(-1, n, 4)
+        if self._passive is not None:
+            s = self.state[:, self._passive]
+            self.state[:, self._passive] = s @ self._phi_t
+        self.t += 1
+        out, goal_dist = self._observe()
+        contact = (self.dist < self.collision_dist) & self._collide_mask
+        n_coll = contact.sum(-1).to(self.dtype)
+        at_goal = goal_dist < self.goal_radius
+        reward = self._reward(goal_dist, at_goal, n_coll)
+        self._accumulate(action, old_pos, at_goal, contact, n_coll, reward, out["agents"])
+        done = (self.t >= self.steps_per_episode).unsqueeze(-1)
+        if bool(done.any()):
+            em = M.episode_metrics(self.acc, self.comm_edges, at_goal, self.steps_per_episode,
+                                   self.delta_v_per_burn_mps, self.units.length_km * 1e3)
+            out["episode_metrics"] = torch.where(done, em, 0.0)
+        else:
+            out["episode_metrics"] = self._no_metrics.clone()
+        team = reward.sum(-1, keepdim=True).expand(-1, n) if self.cfg.reward_sharing == "team" else reward
+        out["agents"]["reward"] = team.unsqueeze(-1)
+        out["done"], out["terminated"], out["truncated"] = done, torch.zeros_like(done), done
+        self._record_world0(out)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    # ------------------------------------------------------------------ mechanics
+    def _sample_worlds(self, m: int) -> torch.Tensor:
+        """Fresh [m, E, 4] states with SPEC 1 separations; agents at rest."""
+        cfg, L, dt, dev = self.cfg, self.units.length_km, self.dtype, self.device
+        n, g = self.n_agents, self.n_landmarks
+        targets = sample_separated(m, g + self.n_obstacles, cfg.target_spawn_km / L, self._target_sep,
+                                   self._rng, dt, dev)
+        obstacles = targets[:, g:]
+        agents = sample_separated(m, n, cfg.agent_spawn_km / L, self._agent_sep, self._rng, dt, dev,
+                                  fixed=obstacles, fixed_separation=cfg.agent_separation_km / L)
+        pos = torch.cat([agents, targets], 1)
+        vel = torch.zeros_like(pos)
+        if self._passive is not None:  # drift-free relative orbits: x' = 0, y' = -2 n c x
+            vel[:, self._passive, 1] = -2.0 * self.mean_motion * self.c_j2 * pos[:, self._passive, 0]
+        return torch.cat([pos, vel], -1)
+
+    def _contact_accel(self) -> torch.Tensor:
+        """MPE soft contact force on each agent from agents and obstacles, [B, N, 2] (mass 1)."""
+        k = self.cfg.contact_margin
+        d = self.dist.clamp_min(1e-9)
+        pen = torch.nn.functional.softplus(-(d - self.collision_dist) / k) * k
+        mag = torch.where(self._collide_mask, self.cfg.contact_force * pen / d, 0.0)
+        return -(mag.unsqueeze(-1) * self.rel).sum(-2)
+
+    def _observe(self) -> tuple[dict, torch.Tensor]:
+        """Observation tensors of the current state, and each agent's true distance to its goal."""
+        n, s = self.n_agents, self.state
+        pos, vel = s[..., :2], s[..., 2:]
+        apos = pos[:, :n]
+        self.goal_pos = self.targets.goals(pos[:, n:n + self.n_landmarks], apos)
+        self.rel = pos.unsqueeze(1) - apos.unsqueeze(2)  # [B, N, E, 2]: entity j relative to agent i
+        self.dist = self.rel.norm(dim=-1)
+        goal_delta = self.goal_pos - apos
+        self_pos, self_vel = apos, vel[:, :n]
+        if self._noise_sigma is not None:  # each agent's own state is observed with noise (SPEC 4)
+            eps = torch.randn(s.shape[0], n, 4, generator=self._rng, dtype=self.dtype, device=self.device)
+            eps = eps * self._noise_sigma
+            self_pos, self_vel = apos + eps[..., :2], vel[:, :n] + eps[..., 2:]
+        obs_goal = self.goal_pos - self_pos
+        local = torch.cat([self_vel, self_pos, obs_goal], -1)
+        agents: dict = {}
+        mode = self.cfg.info_mode
+        if mode == "global":
+            rel_obs = pos.unsqueeze(1) - self_pos.unsqueeze(2)
+            others = rel_obs[:, torch.arange(n, device=self.device).unsqueeze(-1), self._others_flat]
+            local = torch.cat([local, others.flatten(2)], -1)
+        elif mode == "graph":
+            goal_all = torch.cat([self.goal_pos, pos[:, n:]], 1)
+            src = torch.cat([pos, vel, goal_all], -1)  # [B, E, 6]
+            ref = torch.cat([self_pos, self_vel, self_pos], -1)  # [B, N, 6]
+            feat = src.unsqueeze(1) - ref.unsqueeze(2)
+            if not self.cfg.goal_sharing:
+                feat[..., 4:] *= self._goal_keep
+            agents["node_features"] = feat
+            agents["node_type"] = self._node_type
+            agents["edge_mask"] = (self.dist > 0) & (self.dist < self.rho)
+            agents["edge_dist"] = self.dist
+        agents["observation"] = local
+        agents_td = TensorDict(agents, batch_size=(s.shape[0], n), device=self.device)
+        return {"agents": agents_td}, goal_delta.norm(dim=-1)
+
+    def _reward(self, d: torch.Tensor, at_goal: torch.Tensor, n_coll: torch.Tensor) -> torch.Tensor:
+        """Per-agent reward [B, N] from goal distances ``d`` (SPEC 3)."""
+        cfg = self.cfg
+        if cfg.task == "rendezvous":
+            bonus = torch.full_like(d, cfg.goal_bonus)
+            if cfg.reward_variant != "repeated":
+                first = at_goal & (self.acc[..., M.REACHED] == 0)
+                later = 0.1 * cfg.goal_bonus if cfg.reward_variant == "piecewise" else 0.0
+                bonus = torch.where(first, cfg.goal_bonus, later)
+            r = torch.where(at_goal, bonus, -d)
+        else:
+            shaped = d.mean(-1, keepdim=True).clamp(max=cfg.distance_clip_km / self.units.length_km)
+            r = -shaped.expand_as(d)
+        return r - cfg.collision_penalty * n_coll
+
+    def _accumulate(self, action, old_pos, at_goal, contact, n_coll, reward, agents) -> None:
+        acc, n = self.acc, self.n_agents
+        new_arrival = at_goal & (acc[..., M.REACHED] == 0)
+        acc[..., M.FIRST_ARRIVAL] += torch.where(new_arrival, self.t.unsqueeze(-1).to(self.dtype), 0.0)
+        acc[..., M.REACHED] += new_arrival.to(self.dtype)
+        acc[..., M.COLL_STEPS] += n_coll
+        acc[..., M.COLL_EVENTS] += (contact & ~self.prev_contact).sum(-1).to(self.dtype)
+        self.prev_contact = contact
+        acc[..., M.BURNS] += (action > 0).to(self.dtype)
+        acc[..., M.DISTANCE] += (self.state[:, :n, :2] - old_pos).norm(dim=-1)
+        acc[..., M.REWARD] += reward
+        edges = agents.get("edge_mask") if "edge_mask" in agents.keys() else (self.dist > 0) & (self.dist < self.rho)
+        acc[..., M.CONNECTED] += edges.any(-1).to(self.dtype)
+        self.comm_edges += (edges & self._agent_agent).sum((-1, -2)).to(self.dtype)
+
+    def _record_world0(self, out: dict) -> None:
+        if len(self._traj) <= self.steps_per_episode:
+            self._traj.append(self.state[0, :, :2].detach().clone())
+            self._traj_edges.append(((self.dist[0] > 0) & (self.dist[0] < self.rho)).clone())
+
+    # ------------------------------------------------------------------ user helpers
+    def physical_state(self) -> dict[str, torch.Tensor]:
+        """Current state in km and km/s."""
+        n, g = self.n_agents, self.n_landmarks
+        L, v = self.units.length_km, self.units.length_km / self.units.time_s
+        pos, vel = self.state[..., :2] * L, self.state[..., 2:] * v
+        return {"agent_pos": pos[:, :n], "agent_vel": vel[:, :n], "goal_pos": self.goal_pos * L,
+                "landmark_pos": pos[:, n:n + g], "obstacle_pos": pos[:, n + g:], "obstacle_vel": vel[:, n + g:]}
+
+    def set_physical_state(self, agent_pos=None, agent_vel=None, landmark_pos=None, obstacle_pos=None,
+                           obstacle_vel=None) -> TensorDictBase:
+        """Overwrite parts of the state (km, km/s) for hand-built scenes; returns fresh observations."""
+        n, g = self.n_agents, self.n_landmarks
+        L, v = self.units.length_km, self.units.length_km / self.units.time_s
+        conv = lambda x, u: torch.as_tensor(x, dtype=self.dtype, device=self.device) / u  # noqa: E731
+        if agent_pos is not None:
+            self.state[:, :n, :2] = conv(agent_pos, L)
+        if agent_vel is not None:
+            self.state[:, :n, 2:] = conv(agent_vel, v)
+        if landmark_pos is not None:
+            self.state[:, n:n + g, :2] = conv(landmark_pos, L)
+        if obstacle_pos is not None:
+            self.state[:, n + g:, :2] = conv(obstacle_pos, L)
+        if obstacle_vel is not None:
+            self.state[:, n + g:, 2:] = conv(obstacle_vel, v)
+        out, _ = self._observe()
+        self._traj, self._traj_edges = [], []
+        self._record_world0(out)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def render_episode(self, path: str, world: int = 0) -> str:
+        """Write world 0's episode so far as a PNG (or a GIF when ``path`` ends in .gif)."""
+        from spacemarl.envs.render import render_trajectory
+        if world != 0:
+            raise ValueError(f"world={world}: only world 0 is recorded; valid: 0")
+        traj = torch.stack(self._traj).cpu() * self.units.length_km
+        edges = torch.stack(self._traj_edges).cpu()
+        return render_trajectory(path, traj, edges, self.n_agents, self.n_landmarks,
+                                 self.cfg.sensing_radius_km, self.cfg.collision_distance_km / 2,
+                                 self.goal_pos[0].cpu() * self.units.length_km,
+                                 title=f"{self.cfg.dynamics} / {self.cfg.task}")
+
+    def __repr__(self) -> str:
+        c = self.cfg
+        return (f"SatelliteEnv(dynamics={c.dynamics}, task={c.task}, n_agents={c.n_agents}, "
+                f"n_obstacles={c.n_obstacles}, num_envs={c.num_envs}, info_mode={c.info_mode})")
