@@ -11,12 +11,13 @@ Conventions (NASA CARA ``Pc2D_Foster``):
 
 Any consistent length unit works (Pc is dimensionless).
 
-Numerics: in the principal axes of the 2x2 covariance, the integral over the axis with
-the larger sigma is exact (erfc); the remaining 1-D integral uses fixed-node
-Gauss-Legendre quadrature in ``x = hbr sin(phi)`` (removing the disk-edge square-root
-singularity) over the window where the narrower Gaussian is not negligible. All cases
-share the same nodes, so the whole batch is a handful of vectorised torch operations.
-Accuracy: <= 1e-8 relative on the Alfano (2009) cases (see tests/game/test_pc.py).
+Numerics: in the principal axes of the 2x2 covariance, the integral along the axis with
+the larger sigma is exact (erfc); the remaining 1-D integral uses fixed-node quadrature:
+Gauss-Hermite when the +-6 sigma window of the narrow Gaussian lies inside the disk, else
+Gauss-Legendre in ``x = c + w sin(psi)`` over that window clipped to the disk (which makes
+the chord's square-root edge analytic). The batch loop is a parallel numba kernel.
+Accuracy: ~1e-11 relative on the Alfano (2009) cases, <= 1e-7 on random geometries
+(tests/game/test_pc.py).
 
 CLI: ``python -m spacemarl.game.pc FILE.cdm [...] [--hbr M]`` prints, per CDM file, the
 objects, TCA, miss distance, relative speed and Pc.
@@ -30,60 +31,159 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+import numba
 import numpy as np
-import torch
 
 __all__ = ["pc_foster", "pc_foster_encounter", "encounter_plane", "main"]
 
-_N_NODES = 32
-_WINDOW_SIGMAS = 6.5
-_CHUNK = 8192
-_GL_T, _GL_W = np.polynomial.legendre.leggauss(_N_NODES)
-# x = c + w sin(psi), psi = (pi/2) t: the map's nodes and weights are case-independent.
-_SIN = torch.from_numpy(np.sin(0.5 * np.pi * _GL_T))
-_WCOS = torch.from_numpy(_GL_W * np.cos(0.5 * np.pi * _GL_T) * 0.5 * np.pi)
+_N_EDGE = 32  # Gauss-Legendre nodes, windows that reach the disk edge
+_N_INSIDE = 16  # Gauss-Hermite nodes, windows inside the disk
+_K = 6.0  # half-width of the narrow-axis window, in sigmas
+_GL_T, _GL_W = np.polynomial.legendre.leggauss(_N_EDGE)
+_SIN = np.sin(0.5 * np.pi * _GL_T)  # x = c + w sin(psi), psi = (pi/2) t
+_WCOS = _GL_W * np.cos(0.5 * np.pi * _GL_T) * 0.5 * np.pi
+_GH_T, _GH_WT = np.polynomial.hermite_e.hermegauss(_N_INSIDE)  # weight exp(-u^2 / 2)
+_GH_W = _GH_WT / (2.0 * np.sqrt(2.0 * np.pi))
+_SQRT2 = math.sqrt(2.0)
+_SQRT2PI = math.sqrt(2.0 * math.pi)
+
+_CODE_MSG = {
+    1: "C1 is not symmetric positive semi-definite",
+    2: "C2 is not symmetric positive semi-definite",
+    3: ("zero relative velocity (v1 == v2): the 2-D encounter plane, and so the Foster Pc, "
+        "is undefined for identical or co-moving orbits"),
+    4: "cov_2x2 is not symmetric positive semi-definite",
+}
+
+_jit = numba.njit(cache=True, fastmath=False, error_model="numpy")
 
 
-def _as_batch(x: np.ndarray | Sequence, shape_tail: tuple[int, ...], name: str) -> np.ndarray:
+@_jit
+def _pc_principal(xm: float, zm: float, sx: float, sz: float, R: float) -> float:
+    """Pc for principal-axis inputs (xm, zm >= 0; 0 < sx <= sz)."""
+    inv_s = 1.0 / (_SQRT2 * sz)
+    total = 0.0
+    if xm + _K * sx <= R:
+        for k in range(_N_INSIDE):
+            x = xm + sx * _GH_T[k]
+            hh = (R - x) * (R + x)
+            h = math.sqrt(hh) if hh > 0.0 else 0.0
+            total += _GH_W[k] * (math.erfc((zm - h) * inv_s) - math.erfc((zm + h) * inv_s))
+        return total
+    lo = max(min(xm, R) - _K * sx, -R)
+    hi = min(max(xm, -R) + _K * sx, R)
+    c = 0.5 * (lo + hi)
+    w = 0.5 * (hi - lo)
+    for k in range(_N_EDGE):
+        ws = w * _SIN[k]
+        hh = ((R - c) - ws) * ((R + c) + ws)
+        h = math.sqrt(hh) if hh > 0.0 else 0.0
+        u = (c + ws - xm) / sx
+        total += _WCOS[k] * math.exp(-0.5 * u * u) * (
+            math.erfc((zm - h) * inv_s) - math.erfc((zm + h) * inv_s))
+    return total * w / (2.0 * _SQRT2PI * sx)
+
+
+@_jit
+def _pc_plane(mx0: float, mz0: float, a: float, b: float, c: float, R: float) -> float:
+    """Pc for miss (mx0, mz0) and 2x2 covariance [[a, b], [b, c]]."""
+    half_tr = 0.5 * (a + c)
+    rad = math.sqrt(0.25 * (a - c) ** 2 + b * b)
+    lam_big = half_tr + rad
+    lam_small = max(half_tr - rad, 0.0)
+    theta = 0.5 * math.atan2(2.0 * b, a - c)  # direction of the larger eigenvalue
+    ct, st = math.cos(theta), math.sin(theta)
+    mz = abs(ct * mx0 + st * mz0)  # along the wide axis
+    mx = abs(ct * mz0 - st * mx0)  # along the narrow axis
+    sz = math.sqrt(lam_big)
+    sx = max(math.sqrt(lam_small), 1e-12 * (sz + R))
+    sz = max(sz, sx)
+    return min(max(_pc_principal(mx, mz, sx, sz, R), 0.0), 1.0)
+
+
+@_jit
+def _psd3_bad(C: np.ndarray) -> bool:
+    s = 1e-300
+    for i in range(3):
+        for j in range(3):
+            s = max(s, abs(C[i, j]))
+    tol = 1e-9 * s
+    if (abs(C[0, 1] - C[1, 0]) > 1e-6 * s or abs(C[0, 2] - C[2, 0]) > 1e-6 * s
+            or abs(C[1, 2] - C[2, 1]) > 1e-6 * s):
+        return True
+    a, b, c, e, f, i = C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2]
+    if min(a, e, i) < -tol:
+        return True
+    if min(a * e - b * b, a * i - c * c, e * i - f * f) < -tol * s:
+        return True
+    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+    return det < -tol * s * s
+
+
+@_jit
+def _encounter(r: np.ndarray, v: np.ndarray, C: np.ndarray) -> tuple:
+    """Miss |r| and encounter-plane covariance (cxx, cxz, czz) for relative r, v and C."""
+    vn = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    rn = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
+    y = v / vn
+    h = np.cross(r, v)
+    hn = math.sqrt(h[0] ** 2 + h[1] ** 2 + h[2] ** 2)
+    if hn <= 1e-12 * rn * vn:  # r parallel to v, or r = 0: any normal to y spans the plane
+        trial = np.array([1.0, 0.0, 0.0]) if abs(y[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        h = np.cross(y, trial)
+        hn = math.sqrt(h[0] ** 2 + h[1] ** 2 + h[2] ** 2)
+    z = h / hn
+    x = np.cross(y, z)
+    cx = C @ x
+    cz = C @ z
+    return rn, x @ cx, z @ cx, z @ cz
+
+
+@numba.njit(parallel=True, cache=True)
+def _pc_states_batch(r1, v1, C1, r2, v2, C2, R, out, code):
+    for n in numba.prange(R.shape[0]):
+        if _psd3_bad(C1[n]):
+            code[n] = 1
+            continue
+        if _psd3_bad(C2[n]):
+            code[n] = 2
+            continue
+        v = v2[n] - v1[n]
+        vs = max(np.max(np.abs(v1[n])), np.max(np.abs(v2[n])))
+        if np.max(np.abs(v)) <= 1e-14 * vs:
+            code[n] = 3
+            continue
+        rn, a, b, c = _encounter(r2[n] - r1[n], v, C1[n] + C2[n])
+        out[n] = _pc_plane(rn, 0.0, a, b, c, R[n])
+
+
+@numba.njit(parallel=True, cache=True)
+def _pc_encounter_batch(miss, cov, R, out, code):
+    for n in numba.prange(R.shape[0]):
+        a, b1, b2, c = cov[n, 0, 0], cov[n, 0, 1], cov[n, 1, 0], cov[n, 1, 1]
+        s = max(abs(a), abs(b1), abs(b2), abs(c), 1e-300)
+        b = 0.5 * (b1 + b2)
+        if abs(b1 - b2) > 1e-6 * s or min(a, c) < -1e-9 * s or a * c - b * b < -1e-9 * s * s:
+            code[n] = 4
+            continue
+        out[n] = _pc_plane(miss[n, 0], miss[n, 1], max(a, 0.0), b, max(c, 0.0), R[n])
+
+
+def _as_batch(x: np.ndarray | Sequence, tail: tuple[int, ...], name: str) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
-    k = len(shape_tail)
-    if a.ndim < k or tuple(a.shape[a.ndim - k:]) != shape_tail:
-        raise ValueError(f"{name} must have trailing shape {shape_tail}, got shape {a.shape}")
+    k = len(tail)
+    if a.ndim < k or tuple(a.shape[a.ndim - k:]) != tail:
+        raise ValueError(f"{name} must have trailing shape {tail}, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} contains non-finite values")
     return a
 
 
-def _position_cov(C: np.ndarray | Sequence, name: str) -> np.ndarray:
+def _position_block(C: np.ndarray | Sequence, name: str) -> np.ndarray:
     a = np.asarray(C, dtype=np.float64)
     if a.ndim >= 2 and a.shape[-2:] == (6, 6):
         a = a[..., :3, :3]
-    return _check_psd(_as_batch(a, (3, 3), name), name)
-
-
-def _check_psd(C: np.ndarray, name: str, rtol: float = 1e-9) -> np.ndarray:
-    """Check symmetric positive semi-definite (all principal minors >= 0, with tolerance)."""
-    scale = np.max(np.abs(C), axis=(-2, -1), keepdims=True) + 1e-300
-    if np.any(np.abs(C - np.swapaxes(C, -1, -2)) > rtol * scale * 1e3):
-        raise ValueError(f"{name} is not symmetric")
-    n = C.shape[-1]
-    s = scale[..., 0, 0]
-    tol = rtol * s
-    bad = np.zeros(C.shape[:-2], dtype=bool)
-    for i in range(n):
-        bad |= C[..., i, i] < -tol
-    if n >= 2:
-        for i in range(n):
-            for j in range(i + 1, n):
-                m2 = C[..., i, i] * C[..., j, j] - C[..., i, j] * C[..., j, i]
-                bad |= m2 < -tol * s
-    if n == 3:
-        bad |= np.linalg.det(C) < -tol * s * s
-    if np.any(bad):
-        idx = np.argwhere(np.atleast_1d(bad))[0].tolist() if bad.ndim else []
-        where = f" (first at batch index {idx})" if bad.ndim else ""
-        raise ValueError(f"{name} is not positive semi-definite{where}")
-    return C
+    return _as_batch(a, (3, 3), name)
 
 
 def _check_hbr(hbr: float | np.ndarray) -> np.ndarray:
@@ -93,99 +193,45 @@ def _check_hbr(hbr: float | np.ndarray) -> np.ndarray:
     return h
 
 
-def encounter_plane(
-    r1: np.ndarray, v1: np.ndarray, C1: np.ndarray, r2: np.ndarray, v2: np.ndarray, C2: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Project a conjunction on the encounter plane.
-
-    Returns the miss vector ``[..., 2]`` (``(|r1 - r2|, 0)``) and the combined 2x2 position
-    covariance ``[..., 2, 2]`` in the (x, z) encounter axes of the module docstring.
-    """
-    r1 = _as_batch(r1, (3,), "r1")
-    r2 = _as_batch(r2, (3,), "r2")
-    v1 = _as_batch(v1, (3,), "v1")
-    v2 = _as_batch(v2, (3,), "v2")
-    C = _position_cov(C1, "C1") + _position_cov(C2, "C2")
-    r = r2 - r1
-    v = v2 - v1
-    vn = np.linalg.norm(v, axis=-1)
-    rn = np.linalg.norm(r, axis=-1)
-    scale_v = np.maximum(np.linalg.norm(v1, axis=-1), np.linalg.norm(v2, axis=-1))
-    if np.any(vn <= 1e-14 * np.maximum(scale_v, 1e-300)):
-        raise ValueError(
-            "zero relative velocity (v1 == v2): the 2-D encounter plane, and so the Foster Pc, "
-            "is undefined for identical or co-moving orbits"
-        )
-    y = v / vn[..., None]
-    h = np.cross(r, v)
-    hn = np.linalg.norm(h, axis=-1)
-    degenerate = hn <= 1e-12 * np.maximum(rn * vn, 1e-300)
-    if np.any(degenerate):
-        # r parallel to v (or r = 0): any unit vector normal to y spans the plane.
-        trial = np.where(np.abs(y[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
-        alt = np.cross(y, trial)
-        h = np.where(degenerate[..., None], alt, h)
-        hn = np.linalg.norm(h, axis=-1)
-    z = h / hn[..., None]
-    x = np.cross(y, z)
-    M = np.stack([x, z], axis=-2)  # [..., 2, 3]
-    Cp = M @ C @ np.swapaxes(M, -1, -2)
-    Cp = 0.5 * (Cp + np.swapaxes(Cp, -1, -2))
-    miss = np.stack([rn, np.zeros_like(rn)], axis=-1)
-    return miss, Cp
+def _flat(a: np.ndarray, batch: tuple[int, ...], tail: tuple[int, ...]) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(a, batch + tail).reshape((-1,) + tail))
 
 
-def _pc_kernel(xm: torch.Tensor, zm: torch.Tensor, sx: torch.Tensor, sz: torch.Tensor,
-               R: torch.Tensor) -> torch.Tensor:
-    """Pc for principal-axis inputs (|xm|, |zm| >= 0; 0 < sx <= sz); all shape [B].
-
-    Integrates N(x; xm, sx) * P(|z| inside the chord at x) over the x-window where the
-    narrow Gaussian matters, mapped by x = c + w sin(psi) so that a window end on the disk
-    edge (the square-root singularity of the chord) becomes analytic in psi.
-    """
-    K = _WINDOW_SIGMAS
-    lo = torch.maximum(torch.minimum(xm, R) - K * sx, -R)
-    hi = torch.minimum(torch.maximum(xm, -R) + K * sx, R)
-    c = (0.5 * (lo + hi))[:, None]
-    w = (0.5 * (hi - lo))[:, None]
-    ws = w * _SIN[None, :]
-    x = c + ws
-    Rc = R[:, None]
-    h = torch.sqrt(torch.clamp(((Rc - c) - ws) * ((Rc + c) + ws), min=0.0))
-    u = (x - xm[:, None]) * (1.0 / sx)[:, None]
-    gauss = torch.exp(-0.5 * u * u)
-    inv_s = (1.0 / (math.sqrt(2.0) * sz))[:, None]
-    zc = zm[:, None]
-    inner = torch.special.erfc((zc - h) * inv_s) - torch.special.erfc((zc + h) * inv_s)
-    return (gauss * inner) @ _WCOS * (w[:, 0] / (2.0 * math.sqrt(2.0 * math.pi) * sx))
+def _raise_code(code: np.ndarray) -> None:
+    bad = np.flatnonzero(code)
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"{_CODE_MSG[int(code[i])]} (batch index {i})")
 
 
-def _pc_encounter_arrays(miss: np.ndarray, cov: np.ndarray, hbr: np.ndarray) -> np.ndarray:
-    batch = np.broadcast_shapes(miss.shape[:-1], cov.shape[:-2], hbr.shape)
-    miss = np.broadcast_to(miss, batch + (2,)).reshape(-1, 2)
-    cov = np.broadcast_to(cov, batch + (2, 2)).reshape(-1, 2, 2)
-    R = np.broadcast_to(hbr, batch).reshape(-1)
-    a, b, c = cov[:, 0, 0], 0.5 * (cov[:, 0, 1] + cov[:, 1, 0]), cov[:, 1, 1]
-    half_tr = 0.5 * (a + c)
-    rad = np.sqrt(0.25 * (a - c) ** 2 + b * b)
-    lam_big = half_tr + rad
-    lam_small = np.maximum(half_tr - rad, 0.0)
-    theta = 0.5 * np.arctan2(2.0 * b, a - c)  # direction of the larger eigenvalue
-    ct, st = np.cos(theta), np.sin(theta)
-    mz = np.abs(ct * miss[:, 0] + st * miss[:, 1])  # along the wide axis
-    mx = np.abs(-st * miss[:, 0] + ct * miss[:, 1])  # along the narrow axis
-    sz = np.sqrt(lam_big)
-    floor = 1e-12 * (sz + R)
-    sx = np.maximum(np.sqrt(lam_small), floor)
-    sz = np.maximum(sz, sx)
-    with torch.no_grad():
-        out = _pc_kernel(*(torch.from_numpy(np.ascontiguousarray(t)) for t in (mx, mz, sx, sz, R)))
-    pc = np.clip(out.numpy(), 0.0, 1.0)
-    return pc.reshape(batch)
-
-
-def _ret(pc: np.ndarray) -> float | np.ndarray:
+def _ret(pc: np.ndarray, batch: tuple[int, ...]) -> float | np.ndarray:
+    pc = pc.reshape(batch)
     return float(pc) if pc.ndim == 0 else pc
+
+
+def _states(r1, v1, C1, r2, v2, C2, hbr):
+    parts = [_as_batch(r1, (3,), "r1"), _as_batch(v1, (3,), "v1"), _position_block(C1, "C1"),
+             _as_batch(r2, (3,), "r2"), _as_batch(v2, (3,), "v2"), _position_block(C2, "C2")]
+    h = _check_hbr(hbr)
+    batch = np.broadcast_shapes(*(p.shape[:-1] for p in parts[::3]),
+                                *(p.shape[:-1] for p in (parts[1], parts[4])),
+                                *(p.shape[:-2] for p in (parts[2], parts[5])), h.shape)
+    tails = [(3,), (3,), (3, 3)] * 2
+    return [_flat(p, batch, t) for p, t in zip(parts, tails)], _flat(h, batch, ()), batch
+
+
+def pc_foster(r1: np.ndarray | Sequence, v1: np.ndarray | Sequence, C1: np.ndarray | Sequence,
+              r2: np.ndarray | Sequence, v2: np.ndarray | Sequence, C2: np.ndarray | Sequence,
+              hbr: float | np.ndarray) -> float | np.ndarray:
+    """Foster 2-D Pc from states at TCA and position covariances (3x3, or 6x6 whose
+    position block is used), with hard-body radius ``hbr``. Batched over leading axes;
+    returns a float for unbatched inputs, else an array."""
+    arrs, R, batch = _states(r1, v1, C1, r2, v2, C2, hbr)
+    out = np.zeros(R.shape[0])
+    code = np.zeros(R.shape[0], dtype=np.int8)
+    _pc_states_batch(*arrs, R, out, code)
+    _raise_code(code)
+    return _ret(out, batch)
 
 
 def pc_foster_encounter(miss_xy: np.ndarray | Sequence, cov_2x2: np.ndarray | Sequence,
@@ -196,18 +242,32 @@ def pc_foster_encounter(miss_xy: np.ndarray | Sequence, cov_2x2: np.ndarray | Se
     Returns a float for unbatched inputs, else an array of the broadcast batch shape.
     """
     miss = _as_batch(miss_xy, (2,), "miss_xy")
-    cov = _check_psd(_as_batch(cov_2x2, (2, 2), "cov_2x2"), "cov_2x2")
-    return _ret(_pc_encounter_arrays(miss, cov, _check_hbr(hbr)))
-
-
-def pc_foster(r1: np.ndarray | Sequence, v1: np.ndarray | Sequence, C1: np.ndarray | Sequence,
-              r2: np.ndarray | Sequence, v2: np.ndarray | Sequence, C2: np.ndarray | Sequence,
-              hbr: float | np.ndarray) -> float | np.ndarray:
-    """Foster 2-D Pc from states at TCA and position covariances (3x3, or 6x6 whose
-    position block is used), with hard-body radius ``hbr``. Batched over leading axes."""
+    cov = _as_batch(cov_2x2, (2, 2), "cov_2x2")
     h = _check_hbr(hbr)
-    miss, cov = encounter_plane(r1, v1, C1, r2, v2, C2)
-    return _ret(_pc_encounter_arrays(miss, cov, h))
+    batch = np.broadcast_shapes(miss.shape[:-1], cov.shape[:-2], h.shape)
+    R = _flat(h, batch, ())
+    out = np.zeros(R.shape[0])
+    code = np.zeros(R.shape[0], dtype=np.int8)
+    _pc_encounter_batch(_flat(miss, batch, (2,)), _flat(cov, batch, (2, 2)), R, out, code)
+    _raise_code(code)
+    return _ret(out, batch)
+
+
+def encounter_plane(r1: np.ndarray | Sequence, v1: np.ndarray | Sequence,
+                    C1: np.ndarray | Sequence, r2: np.ndarray | Sequence,
+                    v2: np.ndarray | Sequence, C2: np.ndarray | Sequence
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Project one conjunction on the encounter plane: the miss vector ``(|r1 - r2|, 0)``
+    and the combined 2x2 position covariance, in the axes of the module docstring."""
+    (r1, v1, C1, r2, v2, C2), _, batch = _states(r1, v1, C1, r2, v2, C2, 1.0)
+    if batch != ():
+        raise ValueError("encounter_plane takes a single conjunction (no batch axes)")
+    out = np.zeros(1)
+    code = np.zeros(1, dtype=np.int8)
+    _pc_states_batch(r1, v1, C1, r2, v2, C2, np.ones(1), out, code)
+    _raise_code(code)
+    rn, a, b, c = _encounter(r2[0] - r1[0], v2[0] - v1[0], C1[0] + C2[0])
+    return np.array([rn, 0.0]), np.array([[a, b], [b, c]])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -227,10 +287,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             hbr = args.hbr if args.hbr is not None else cdm.hbr_m
             if hbr is None:
                 raise CDMError(f"{f}: no hard-body radius in the file; pass --hbr METRES")
-            r1, v1, C1 = cdm.objects[0].eci_state_m()
-            r2, v2, C2 = cdm.objects[1].eci_state_m()
-            pc = pc_foster(r1, v1, C1, r2, v2, C2, hbr)
             o1, o2 = cdm.objects
+            r1, v1, C1 = o1.eci_state_m()
+            r2, v2, C2 = o2.eci_state_m()
+            pc = pc_foster(r1, v1, C1, r2, v2, C2, hbr)
             print(f"{f.name}")
             print(f"  objects        : {o1.designator} ({o1.name}) vs {o2.designator} ({o2.name})")
             print(f"  TCA            : {cdm.tca}")
