@@ -1,0 +1,143 @@
+"""Foster Pc against the Alfano (2009) cases (NASA CARA) and an independent quadrature."""
+
+import json
+import subprocess
+import sys
+from importlib import resources
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+from spacemarl.game.cdm import CDMError, parse_cdm, read_cdm
+from spacemarl.game.pc import encounter_plane, pc_foster, pc_foster_encounter
+
+CASES = json.loads(resources.files("spacemarl.data").joinpath("pc_alfano2009.json").read_text())
+CDM_DIR = resources.files("spacemarl.data").joinpath("cdm")
+
+
+def _args(c):
+    return c["r1"], c["v1"], c["C1"], c["r2"], c["v2"], c["C2"], c["HBR"]
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c["expected_pc"] is not None],
+                         ids=lambda c: c["name"])
+def test_alfano_cases(case):
+    pc = pc_foster(*_args(case))
+    assert isinstance(pc, float)
+    assert abs(pc - case["expected_pc"]) <= 1e-6 * case["expected_pc"]
+
+
+def test_alfano_case12_identical_orbits_is_undefined():
+    case = CASES[11]
+    assert case["expected_pc"] is None
+    with pytest.raises(ValueError, match="zero relative velocity"):
+        pc_foster(*_args(case))
+
+
+def test_batched_equals_single_and_returns_array():
+    cases = [c for c in CASES if c["expected_pc"] is not None]
+    cols = [np.array([np.asarray(c[k], float)[:3, :3] if k[0] == "C" else c[k] for c in cases])
+            for k in ("r1", "v1", "C1", "r2", "v2", "C2", "HBR")]
+    out = pc_foster(*cols)
+    assert isinstance(out, np.ndarray) and out.shape == (len(cases),)
+    np.testing.assert_allclose(out, [c["expected_pc"] for c in cases], rtol=1e-6)
+
+
+def _dblquad_pc(miss, cov, R):
+    Ci = np.linalg.inv(cov)
+    norm = 1.0 / (2 * np.pi * np.sqrt(np.linalg.det(cov)))
+
+    def f(z, x):
+        d = np.array([x, z]) - miss
+        return norm * np.exp(-0.5 * d @ Ci @ d)
+
+    return integrate.dblquad(f, -R, R, lambda x: -np.sqrt(R * R - x * x),
+                             lambda x: np.sqrt(R * R - x * x), epsabs=0, epsrel=1e-11)[0]
+
+
+def test_encounter_form_matches_independent_2d_quadrature():
+    rng = np.random.default_rng(3)
+    miss, cov, ref = [], [], []
+    for _ in range(12):
+        sx, sz = 10 ** rng.uniform(-1, 1, 2)
+        th = rng.uniform(0, np.pi)
+        Rm = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        C = Rm @ np.diag([sx**2, sz**2]) @ Rm.T
+        m = rng.normal(size=2) * 1.5
+        miss.append(m)
+        cov.append(C)
+        ref.append(_dblquad_pc(m, C, 1.0))
+    out = pc_foster_encounter(np.array(miss), np.array(cov), 1.0)
+    np.testing.assert_allclose(out, ref, rtol=1e-7)
+
+
+def test_encounter_plane_projection_reproduces_state_form():
+    c = CASES[4]
+    miss, cov = encounter_plane(*_args(c)[:6])
+    assert miss[0] == pytest.approx(np.linalg.norm(np.subtract(c["r1"], c["r2"])))
+    assert pc_foster_encounter(miss, cov, c["HBR"]) == pytest.approx(c["expected_pc"], rel=1e-6)
+
+
+def test_bad_inputs_name_the_input():
+    c = CASES[0]
+    args = list(_args(c))
+    with pytest.raises(ValueError, match="hbr"):
+        pc_foster(*args[:6], 0.0)
+    bad = np.array(c["C1"])
+    bad[0, 0] = -bad[0, 0]
+    with pytest.raises(ValueError, match="C1 is not symmetric positive semi-definite"):
+        pc_foster(args[0], args[1], bad, *args[3:])
+    asym = np.array(c["C2"])
+    asym[0, 1] += 100.0
+    with pytest.raises(ValueError, match="C2"):
+        pc_foster(*args[:5], asym, args[6])
+    with pytest.raises(ValueError, match="cov_2x2"):
+        pc_foster_encounter([1.0, 0.0], [[1.0, 2.0], [2.0, 1.0]], 1.0)
+    with pytest.raises(ValueError, match="r1"):
+        pc_foster([1.0, 2.0], *args[1:])
+
+
+def test_cdm_files_reproduce_the_json_cases():
+    files = sorted(p for p in CDM_DIR.iterdir() if p.name.endswith(".cdm"))
+    assert files
+    for f in files:
+        k = int(f.name[-6:-4])
+        cdm = read_cdm(f)
+        r1, v1, C1 = cdm.objects[0].eci_state_m()
+        r2, v2, C2 = cdm.objects[1].eci_state_m()
+        case = CASES[k - 1]
+        np.testing.assert_allclose(C1[:3, :3], np.asarray(case["C1"])[:3, :3], rtol=1e-6,
+                                   atol=1e-6 * np.abs(case["C1"]).max())
+        pc = pc_foster(r1, v1, C1, r2, v2, C2, cdm.hbr_m)
+        assert pc == pytest.approx(case["expected_pc"], rel=2e-4)  # CDM rounds r to 1 mm
+
+
+def test_cdm_errors_give_line_and_field():
+    text = (CDM_DIR / "AlfanoTestCase01.cdm").read_text().splitlines()
+    i = next(n for n, line in enumerate(text) if line.startswith("X "))
+    bad = text.copy()
+    bad[i] = "X = not_a_number [km]"
+    with pytest.raises(CDMError, match=rf":{i + 1}: field X "):
+        parse_cdm("\n".join(bad))
+    bad = text.copy()
+    bad[3] = "THIS LINE HAS NO EQUALS"
+    with pytest.raises(CDMError, match=":4: expected 'KEY = VALUE'"):
+        parse_cdm("\n".join(bad))
+    missing = [line for line in text if not line.startswith("CT_T")]
+    with pytest.raises(CDMError, match="missing field CT_T"):
+        parse_cdm("\n".join(missing))
+
+
+def test_cli_prints_pc(tmp_path):
+    f = CDM_DIR / "AlfanoTestCase03.cdm"
+    out = subprocess.run([sys.executable, "-m", "spacemarl.game.pc", str(f)],
+                         capture_output=True, text=True, check=True).stdout
+    assert "TCA" in out and "miss distance" in out and "relative speed" in out
+    pc = float(out.split("Pc (Foster 2D) :")[1].split()[0])
+    assert pc == pytest.approx(CASES[2]["expected_pc"], rel=2e-4)
+    bad = tmp_path / "bad.cdm"
+    bad.write_text("CCSDS_CDM_VERS = 1.0\nTCA\n")
+    res = subprocess.run([sys.executable, "-m", "spacemarl.game.pc", str(bad)],
+                         capture_output=True, text=True)
+    assert res.returncode == 1 and "bad.cdm:2" in res.stderr
