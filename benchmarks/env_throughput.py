@@ -12,6 +12,7 @@ import time
 import torch
 
 from spacemarl.envs import make_env
+from spacemarl.utils.allocator import tune_allocator
 
 
 def time_env(b: int, n: int, steps: int, info_mode: str = "graph") -> float:
@@ -32,7 +33,7 @@ def time_env(b: int, n: int, steps: int, info_mode: str = "graph") -> float:
 
 def time_raw_kernel(b: int, n: int, steps: int) -> float:
     env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=1, info_mode="local")
-    phi_t, table = env._phi_t, env._burn_table
+    phi_t, table = env._phi.T.contiguous(), env._burn_table
     state = torch.zeros(b * n, 4)
     actions = torch.randint(0, 5, (16, b * n))
     t0 = time.perf_counter()
@@ -44,7 +45,10 @@ def time_raw_kernel(b: int, n: int, steps: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer steps (a rough number)")
+    ap.add_argument("--no-tune-malloc", action="store_true", help="keep glibc's default allocator settings")
     args = ap.parse_args()
+    tuned = False if args.no_tune_malloc else tune_allocator()
+    print(f"allocator tuned: {tuned}")
     print(f"torch {torch.__version__}, info_mode=graph, M=3, cw rendezvous")
     print(f"{'threads':>7} {'B':>5} {'N':>3} {'env-steps/s':>12} {'agent-steps/s':>14} {'raw CW kernel':>14}")
     for threads in (1, 2):

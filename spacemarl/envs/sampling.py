@@ -37,22 +37,29 @@ def sample_separated(n_worlds: int, count: int, half_width: float, separation: t
     ``fixed`` [n_worlds, F, 2]: points already placed that every new point must keep
     ``fixed_separation`` from.
     """
-    def draw() -> torch.Tensor:
-        u = torch.rand(n_worlds, count, 2, generator=generator, dtype=dtype, device=device)
+    def draw(k: int) -> torch.Tensor:
+        u = torch.rand(k, count, 2, generator=generator, dtype=dtype, device=device)
         return (2.0 * u - 1.0) * half_width
 
-    pts = draw()
+    pts = draw(n_worlds)
     if count == 0 or n_worlds == 0:
         return pts
     lower = torch.ones(count, count, dtype=torch.bool, device=device).tril(-1)  # [k, j]: j < k
-    sep = separation.to(dtype=dtype, device=device)
-    need = (sep > 0) & lower
+    sep2 = separation.to(dtype=dtype, device=device) ** 2
+    need = (sep2 > 0) & lower
+    use_fixed = fixed is not None and fixed.shape[1] > 0 and fixed_separation > 0
+    todo = torch.arange(n_worlds, device=device)  # worlds that may still hold a conflict
     for _ in range(MAX_ROUNDS):
-        bad = (torch.cdist(pts, pts) < sep).logical_and_(need).any(-1)
-        if fixed is not None and fixed.shape[1] > 0 and fixed_separation > 0:
-            bad |= (torch.cdist(pts, fixed) < fixed_separation).any(-1)
-        if not bool(bad.any()):
+        sub = pts[todo]
+        diff = sub.unsqueeze(2) - sub.unsqueeze(1)
+        bad = ((diff * diff).sum(-1) < sep2).logical_and_(need).any(-1)  # [w, count]
+        if use_fixed:
+            dfix = sub.unsqueeze(2) - fixed[todo].unsqueeze(1)
+            bad |= ((dfix * dfix).sum(-1) < fixed_separation**2).any(-1)
+        world_bad = bad.any(-1)
+        if not bool(world_bad.any()):
             return pts
-        pts = torch.where(bad.unsqueeze(-1), draw(), pts)
+        todo, bad, sub = todo[world_bad], bad[world_bad], sub[world_bad]
+        pts[todo] = torch.where(bad.unsqueeze(-1), draw(todo.numel()), sub)
     raise ConfigError(f"could not place {count} entities with the required separations in {MAX_ROUNDS} "
                       "rounds of rejection sampling; use fewer entities or smaller separations")

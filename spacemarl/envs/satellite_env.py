@@ -28,6 +28,11 @@ ACTION_DIRECTIONS = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0
 CODE_FAITHFUL_MEAN_MOTION = 1.157e-6  # the public code's n, in its own time unit (SPEC 1)
 
 
+def _batch_first(x_t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """[..., B] batch-last tensor -> contiguous batch-first tensor of ``shape`` (one 2-D transpose)."""
+    return x_t.reshape(-1, shape[0]).T.contiguous().view(shape)
+
+
 class SatelliteEnv(EnvBase):
     """TorchRL env over ``cfg.num_envs`` worlds; see :func:`spacemarl.envs.make_env`."""
 
@@ -70,25 +75,25 @@ class SatelliteEnv(EnvBase):
             self.linear: LinearStep = ground_step(cfg.ground_damping, self.dt)
         else:
             self.linear = orbit_step(self.mean_motion, self.c_j2, self.dt)
-        self._phi_t = self.linear.phi.T.to(dt).to(dev).contiguous()
-        gamma_t = self.linear.gamma.T.to(dt).to(dev)
-        self._gamma_t = gamma_t.contiguous()
+        self._phi = self.linear.phi.to(dt).to(dev).contiguous()
+        self._gamma = self.linear.gamma.to(dt).to(dev).contiguous()
         directions = torch.tensor(ACTION_DIRECTIONS, dtype=dt, device=dev) * self.accel
-        self._burn_table = directions @ gamma_t  # [5, 4]: state increment of each action
+        self._burn_table = directions @ self._gamma.T  # [5, 4]: state increment of each action
         n, e = self.n_agents, self.n_entities
         ent = torch.arange(e, device=dev)
         is_agent = ent < n
         is_obstacle = ent >= n + self.n_landmarks
         self._types = torch.where(is_agent, AGENT, torch.where(is_obstacle, OBSTACLE, GOAL))
         noise = torch.tensor(cfg.noise_per_agent(), dtype=dt, device=dev)
-        self._noise_sigma = noise.view(1, n, 1) if bool((noise > 0).any()) else None
+        self._noise_sigma = noise.view(n, 1, 1) if bool((noise > 0).any()) else None
         if cfg.noise_agent_type:
             self._types[:n] = torch.where(noise > 0, NOISE_AGENT, AGENT)
         not_self = ent.view(1, -1) != torch.arange(n, device=dev).view(-1, 1)  # [N, E]
-        self._collide_mask = not_self & (is_agent | is_obstacle).view(1, -1)
-        self._agent_agent = not_self & is_agent.view(1, -1)
+        # Pair masks [N, E, 1] broadcast over the batch-last geometry tensors.
+        self._collide_mask = (not_self & (is_agent | is_obstacle).view(1, -1)).unsqueeze(-1)
+        self._agent_agent = (not_self & is_agent.view(1, -1)).unsqueeze(-1)
         # goal_sharing=False hides other agents' goals: keep own goal and non-agent entities.
-        self._goal_keep = (~self._agent_agent).to(dt).view(1, n, e, 1)
+        self._goal_keep = (~self._agent_agent).to(dt).view(n, e, 1, 1)
         others = [j for i in range(n) for j in range(e) if j != i]
         self._others_flat = torch.tensor(others, dtype=torch.long, device=dev).view(n, e - 1)
         self.targets = TaskTargets(cfg.task, n, cfg.formation_radius_km / L, dt, dev)
@@ -136,14 +141,18 @@ class SatelliteEnv(EnvBase):
 
     def _allocate_state(self) -> None:
         b, n, e, dev, dt = self.batch_size[0], self.n_agents, self.n_entities, self.device, self.dtype
-        self.state = torch.zeros(b, e, 4, dtype=dt, device=dev)
+        # The state and the geometry are kept batch-last ([E, 4, B], [N, E, B], ...) so that
+        # broadcasting runs over contiguous batch rows: on CPU about 10x faster than batch-first
+        # tensors whose inner dimensions are 2 or 6 wide. Outputs are transposed to batch-first once.
+        self.state_t = torch.zeros(e, 4, b, dtype=dt, device=dev)
         self.t = torch.zeros(b, dtype=torch.long, device=dev)
         self.acc = torch.zeros(b, n, M.N_CHANNELS, dtype=dt, device=dev)
         self.comm_edges = torch.zeros(b, dtype=dt, device=dev)
-        self.prev_contact = torch.zeros(b, n, e, dtype=torch.bool, device=dev)
-        self.goal_pos = torch.zeros(b, n, 2, dtype=dt, device=dev)
-        self.rel = torch.zeros(b, n, e, 2, dtype=dt, device=dev)
-        self.dist = torch.zeros(b, n, e, dtype=dt, device=dev)
+        self.prev_contact_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)
+        self.goal_pos_t = torch.zeros(n, 2, b, dtype=dt, device=dev)
+        self.edge_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)
+        self.rel_t = torch.zeros(n, e, 2, b, dtype=dt, device=dev)  # entity j relative to agent i
+        self.dist_t = torch.zeros(n, e, b, dtype=dt, device=dev)
         self._node_type = self._types.view(1, 1, e).expand(b, n, e)
         self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
         self._traj: list[torch.Tensor] = []  # world 0's entity positions, for render_episode
@@ -164,17 +173,17 @@ class SatelliteEnv(EnvBase):
         if m > 0:
             fresh = self._sample_worlds(m)
             if idx is None:
-                self.state.copy_(fresh)
+                self.state_t.copy_(fresh.permute(1, 2, 0))
                 self.t.zero_()
                 self.acc.zero_()
                 self.comm_edges.zero_()
-                self.prev_contact.zero_()
+                self.prev_contact_t.zero_()
             else:
-                self.state[idx] = fresh
+                self.state_t[:, :, idx] = fresh.permute(1, 2, 0)
                 self.t[idx] = 0
                 self.acc[idx] = 0
                 self.comm_edges[idx] = 0
-                self.prev_contact[idx] = False
+                self.prev_contact_t[:, :, idx] = False
             if idx is None or bool((idx == 0).any()):
                 self._traj, self._traj_edges = [], []
         out, _ = self._observe()
@@ -190,21 +199,21 @@ class SatelliteEnv(EnvBase):
         action = tensordict.get(("agents", "action"))
         if action.dim() == 3:  # one-hot
             action = action.argmax(-1)
-        old_pos = self.state[:, :n, :2].clone()
-        inc = self._burn_table[action]
+        st = self.state_t
+        old_pos_t = st[:n, :2].clone()
+        inc_t = self._burn_table[action].permute(1, 2, 0)  # [N, 4, B]
         if self.cfg.dynamics == "ground" and self.cfg.contact_force > 0:
-            inc = inc + self._contact_accel() @ self._gamma_t
-        self.state[:, :n] = torch.addmm(inc.reshape(-1, 4), self.state[:, :n].reshape(-1, 4), self._phi_t).view(-1, n, 4)
+            inc_t = inc_t + torch.matmul(self._gamma, self._contact_accel_t())
+        st[:n] = torch.matmul(self._phi, st[:n]).add_(inc_t)
         if self._passive is not None:
-            s = self.state[:, self._passive]
-            self.state[:, self._passive] = s @ self._phi_t
+            st[self._passive] = torch.matmul(self._phi, st[self._passive])
         self.t += 1
         out, goal_dist = self._observe()
-        contact = (self.dist < self.collision_dist) & self._collide_mask
-        n_coll = contact.sum(-1).to(self.dtype)
+        contact_t = (self.dist_t < self.collision_dist) & self._collide_mask
+        n_coll = contact_t.sum(1).T.to(self.dtype)
         at_goal = goal_dist < self.goal_radius
         reward = self._reward(goal_dist, at_goal, n_coll)
-        self._accumulate(action, old_pos, at_goal, contact, n_coll, reward, out["agents"])
+        self._accumulate(action, old_pos_t, at_goal, contact_t, n_coll, reward)
         done = (self.t >= self.steps_per_episode).unsqueeze(-1)
         if bool(done.any()):
             em = M.episode_metrics(self.acc, self.comm_edges, at_goal, self.steps_per_episode,
@@ -234,50 +243,70 @@ class SatelliteEnv(EnvBase):
             vel[:, self._passive, 1] = -2.0 * self.mean_motion * self.c_j2 * pos[:, self._passive, 0]
         return torch.cat([pos, vel], -1)
 
-    def _contact_accel(self) -> torch.Tensor:
-        """MPE soft contact force on each agent from agents and obstacles, [B, N, 2] (mass 1)."""
+    def _contact_accel_t(self) -> torch.Tensor:
+        """MPE soft contact force on each agent from agents and obstacles, [N, 2, B] (mass 1)."""
         k = self.cfg.contact_margin
-        d = self.dist.clamp_min(1e-9)
+        d = self.dist_t.clamp_min(1e-9)
         pen = torch.nn.functional.softplus(-(d - self.collision_dist) / k) * k
         mag = torch.where(self._collide_mask, self.cfg.contact_force * pen / d, 0.0)
-        return -(mag.unsqueeze(-1) * self.rel).sum(-2)
+        return -(mag.unsqueeze(2) * self.rel_t).sum(1)
+
+    def _goals_t(self) -> torch.Tensor:
+        """Each agent's goal position, [N, 2, B]."""
+        n, g = self.n_agents, self.n_landmarks
+        if self.cfg.task == "rendezvous":
+            return self.state_t[n:n + g, :2]
+        state = self.state
+        return self.targets.goals(state[:, n:n + g, :2], state[:, :n, :2]).permute(1, 2, 0)
 
     def _observe(self) -> tuple[dict, torch.Tensor]:
-        """Observation tensors of the current state, and each agent's true distance to its goal."""
-        n, s = self.n_agents, self.state
-        pos, vel = s[..., :2], s[..., 2:]
-        apos = pos[:, :n]
-        self.goal_pos = self.targets.goals(pos[:, n:n + self.n_landmarks], apos)
-        self.rel = pos.unsqueeze(1) - apos.unsqueeze(2)  # [B, N, E, 2]: entity j relative to agent i
-        self.dist = self.rel.norm(dim=-1)
-        goal_delta = self.goal_pos - apos
-        self_pos, self_vel = apos, vel[:, :n]
+        """Observation tensors of the current state, and each agent's true distance to its goal [B, N]."""
+        n, e, b, st = self.n_agents, self.n_entities, self.batch_size[0], self.state_t
+        pos_t = st[:, :2]
+        goal_t = self._goals_t()
+        self.goal_pos_t = goal_t
+        self.rel_t = pos_t.unsqueeze(0) - pos_t[:n].unsqueeze(1)  # [N, E, 2, B]
+        dx, dy = self.rel_t[:, :, 0], self.rel_t[:, :, 1]
+        self.dist_t = (dx * dx + dy * dy).sqrt_()  # [N, E, B]
+        gd = goal_t - pos_t[:n]
+        goal_dist = (gd[:, 0] * gd[:, 0] + gd[:, 1] * gd[:, 1]).sqrt_().T
+        own_t = st[:n]
         if self._noise_sigma is not None:  # each agent's own state is observed with noise (SPEC 4)
-            eps = torch.randn(s.shape[0], n, 4, generator=self._rng, dtype=self.dtype, device=self.device)
-            eps = eps * self._noise_sigma
-            self_pos, self_vel = apos + eps[..., :2], vel[:, :n] + eps[..., 2:]
-        obs_goal = self.goal_pos - self_pos
-        local = torch.cat([self_vel, self_pos, obs_goal], -1)
+            eps = torch.randn(n, 4, b, generator=self._rng, dtype=self.dtype, device=self.device)
+            own_t = own_t + eps * self._noise_sigma
+        own_pos_t, own_vel_t = own_t[:, :2], own_t[:, 2:]
+        parts = [own_vel_t, own_pos_t, goal_t - own_pos_t]
         agents: dict = {}
         mode = self.cfg.info_mode
         if mode == "global":
-            rel_obs = pos.unsqueeze(1) - self_pos.unsqueeze(2)
-            others = rel_obs[:, torch.arange(n, device=self.device).unsqueeze(-1), self._others_flat]
-            local = torch.cat([local, others.flatten(2)], -1)
+            rel_obs = self.rel_t if self._noise_sigma is None else pos_t.unsqueeze(0) - own_pos_t.unsqueeze(1)
+            others = rel_obs[torch.arange(n, device=self.device).unsqueeze(-1), self._others_flat]
+            parts.append(others.reshape(n, 2 * (e - 1), b))
         elif mode == "graph":
-            goal_all = torch.cat([self.goal_pos, pos[:, n:]], 1)
-            src = torch.cat([pos, vel, goal_all], -1)  # [B, E, 6]
-            ref = torch.cat([self_pos, self_vel, self_pos], -1)  # [B, N, 6]
-            feat = src.unsqueeze(1) - ref.unsqueeze(2)
+            src_t = torch.cat([st, torch.cat([goal_t, pos_t[n:]], 0)], 1)  # [E, 6, B]
+            ref_t = torch.cat([own_pos_t, own_vel_t, own_pos_t], 1)  # [N, 6, B]
+            feat_t = src_t.unsqueeze(0) - ref_t.unsqueeze(1)  # [N, E, 6, B]
             if not self.cfg.goal_sharing:
-                feat[..., 4:] *= self._goal_keep
-            agents["node_features"] = feat
+                feat_t[:, :, 4:] *= self._goal_keep
+            self.edge_t = (self.dist_t > 0) & (self.dist_t < self.rho)
+            agents["node_features"] = _batch_first(feat_t, (b, n, e, NODE_FEATURES))
             agents["node_type"] = self._node_type
-            agents["edge_mask"] = (self.dist > 0) & (self.dist < self.rho)
-            agents["edge_dist"] = self.dist
-        agents["observation"] = local
-        agents_td = TensorDict(agents, batch_size=(s.shape[0], n), device=self.device)
-        return {"agents": agents_td}, goal_delta.norm(dim=-1)
+            agents["edge_mask"] = _batch_first(self.edge_t, (b, n, e))
+            agents["edge_dist"] = _batch_first(self.dist_t, (b, n, e))
+        obs_t = torch.cat(parts, 1)
+        agents["observation"] = _batch_first(obs_t, (b, n, obs_t.shape[1]))
+        agents_td = TensorDict(agents, batch_size=(b, n), device=self.device)
+        return {"agents": agents_td}, goal_dist
+
+    @property
+    def state(self) -> torch.Tensor:
+        """Batch-first view [B, E, 4] of the state (x, y, vx, vy) in core units; writable."""
+        return self.state_t.permute(2, 0, 1)
+
+    @property
+    def goal_pos(self) -> torch.Tensor:
+        """Each agent's current goal [B, N, 2] in core units."""
+        return self.goal_pos_t.permute(2, 0, 1)
 
     def _reward(self, d: torch.Tensor, at_goal: torch.Tensor, n_coll: torch.Tensor) -> torch.Tensor:
         """Per-agent reward [B, N] from goal distances ``d`` (SPEC 3)."""
@@ -294,25 +323,27 @@ class SatelliteEnv(EnvBase):
             r = -shaped.expand_as(d)
         return r - cfg.collision_penalty * n_coll
 
-    def _accumulate(self, action, old_pos, at_goal, contact, n_coll, reward, agents) -> None:
+    def _accumulate(self, action, old_pos_t, at_goal, contact_t, n_coll, reward) -> None:
         acc, n = self.acc, self.n_agents
         new_arrival = at_goal & (acc[..., M.REACHED] == 0)
         acc[..., M.FIRST_ARRIVAL] += torch.where(new_arrival, self.t.unsqueeze(-1).to(self.dtype), 0.0)
         acc[..., M.REACHED] += new_arrival.to(self.dtype)
         acc[..., M.COLL_STEPS] += n_coll
-        acc[..., M.COLL_EVENTS] += (contact & ~self.prev_contact).sum(-1).to(self.dtype)
-        self.prev_contact = contact
+        acc[..., M.COLL_EVENTS] += (contact_t & ~self.prev_contact_t).sum(1).T.to(self.dtype)
+        self.prev_contact_t = contact_t
         acc[..., M.BURNS] += (action > 0).to(self.dtype)
-        acc[..., M.DISTANCE] += (self.state[:, :n, :2] - old_pos).norm(dim=-1)
+        moved = self.state_t[:n, :2] - old_pos_t
+        acc[..., M.DISTANCE] += (moved[:, 0] * moved[:, 0] + moved[:, 1] * moved[:, 1]).sqrt_().T
         acc[..., M.REWARD] += reward
-        edges = agents.get("edge_mask") if "edge_mask" in agents.keys() else (self.dist > 0) & (self.dist < self.rho)
-        acc[..., M.CONNECTED] += edges.any(-1).to(self.dtype)
-        self.comm_edges += (edges & self._agent_agent).sum((-1, -2)).to(self.dtype)
+        edge_t = self.edge_t if self.cfg.info_mode == "graph" else (self.dist_t > 0) & (self.dist_t < self.rho)
+        acc[..., M.CONNECTED] += edge_t.any(1).T.to(self.dtype)
+        self.comm_edges += (edge_t & self._agent_agent).sum((0, 1)).to(self.dtype)
 
     def _record_world0(self, out: dict) -> None:
         if len(self._traj) <= self.steps_per_episode:
-            self._traj.append(self.state[0, :, :2].detach().clone())
-            self._traj_edges.append(((self.dist[0] > 0) & (self.dist[0] < self.rho)).clone())
+            self._traj.append(self.state_t[:, :2, 0].clone())
+            d0 = self.dist_t[..., 0]
+            self._traj_edges.append((d0 > 0) & (d0 < self.rho))
 
     # ------------------------------------------------------------------ user helpers
     def physical_state(self) -> dict[str, torch.Tensor]:
