@@ -1,0 +1,143 @@
+"""Hand-built scenes with known answers: collisions, arrival, matching, rewards, delta-v, distance."""
+import math
+
+import torch
+
+from spacemarl.envs import make_env
+
+from .helpers import run_episode, step
+
+F64 = torch.float64
+FAR = [[[0.0, 0.0]]]
+
+
+def test_two_agents_in_contact_count_one_collision_each():
+    env = make_env("cw", n_agents=3, n_obstacles=0, num_envs=1, dtype=F64, episode_length=1)
+    env.reset()
+    env.set_physical_state(agent_pos=[[[0.0, 0.0], [0.06, 0.0], [0.9, 0.9]]], agent_vel=torch.zeros(1, 3, 2),
+                           landmark_pos=[[[0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]]])
+    _, m = run_episode(env, lambda k: [[0, 0, 0]])
+    assert math.isclose(float(m["collisions_per_agent"]), 2 / 3)  # 1 + 1 + 0 over 3 agents
+    assert math.isclose(float(m["collision_events_per_agent"]), 2 / 3)
+    assert float(m["collision_episode_rate"]) == 1.0
+
+
+def test_contact_over_several_steps_counts_each_step_but_one_event():
+    env = make_env("cw", n_agents=1, n_obstacles=1, num_envs=1, dtype=F64, episode_length=4)
+    env.reset()
+    env.set_physical_state(agent_pos=[[[0.2, 0.2]]], agent_vel=torch.zeros(1, 1, 2), obstacle_pos=[[[0.2, 0.25]]],
+                           landmark_pos=[[[-0.5, -0.5]]])
+    outs, m = run_episode(env, lambda k: [[0]])
+    assert float(m["collisions_per_agent"]) == 4.0
+    assert float(m["collision_events_per_agent"]) == 1.0
+    # reward: -distance to goal - 5 per collision
+    d = math.dist((0.2, 0.2), (-0.5, -0.5))
+    assert abs(float(outs[0]["next", "agents", "reward"]) - (-d - 5.0)) < 1e-3
+
+
+def test_goal_reached_first_arrival_and_success():
+    env = make_env("cw", n_agents=2, n_obstacles=0, num_envs=1, dtype=F64, episode_length=10)
+    env.reset()
+    env.set_physical_state(agent_pos=[[[0.0, 0.0], [0.5, 0.5]]], agent_vel=torch.zeros(1, 2, 2),
+                           landmark_pos=[[[0.0, 0.0], [-0.5, -0.5]]])
+    outs, m = run_episode(env, lambda k: [[0, 0]])
+    # agent 0 sits on its goal from step 1 (drift over 30 s is far below 50 m); agent 1 never arrives
+    assert float(m["success_rate"]) == 0.0
+    assert math.isclose(float(m["episode_fraction"]), (1 / 10 + 1.0) / 2)
+    r0 = float(outs[0]["next", "agents", "reward"][0, 0])
+    assert math.isclose(r0, 5.0 - math.dist((0.5, 0.5), (-0.5, -0.5)), rel_tol=1e-3)  # team reward
+
+
+def test_all_at_goal_gives_success_and_success_end():
+    env = make_env("ground", n_agents=2, n_obstacles=0, num_envs=1, dtype=F64, episode_length=3)
+    env.reset()
+    goals = [[[0.3, 0.0], [-0.3, 0.0]]]
+    env.set_physical_state(agent_pos=goals, agent_vel=torch.zeros(1, 2, 2), landmark_pos=goals)
+    _, m = run_episode(env, lambda k: [[0, 0]])
+    assert float(m["success_rate"]) == 1.0 and float(m["success_end_rate"]) == 1.0
+    assert math.isclose(float(m["episode_fraction"]), 1 / 3)
+    assert math.isclose(float(m["reward"]), 2 * 3 * 5.0)
+
+
+def test_cluster_hungarian_matching_assigns_nearest_vertices():
+    env = make_env("ground", "cluster", n_agents=4, n_obstacles=0, num_envs=1, dtype=F64)
+    env.reset()
+    c = torch.tensor([0.1, -0.2], dtype=F64)
+    ang = torch.arange(4, dtype=F64) * math.pi / 2
+    verts = c + 0.5 * torch.stack([ang.cos(), ang.sin()], -1)
+    perm = torch.tensor([2, 0, 3, 1])
+    td = env.set_physical_state(agent_pos=verts[perm].unsqueeze(0), agent_vel=torch.zeros(1, 4, 2),
+                                landmark_pos=c.view(1, 1, 2))
+    assert torch.allclose(env.physical_state()["goal_pos"][0], verts[perm])
+    assert torch.allclose(td["agents", "observation"][0, :, 4:], torch.zeros(4, 2, dtype=F64), atol=1e-12)
+
+
+def test_trailing_targets_are_equally_spaced_and_matched():
+    env = make_env("cw", "trailing", n_agents=3, n_obstacles=0, num_envs=1, dtype=F64)
+    env.reset()
+    a, b = torch.tensor([-0.6, 0.0], dtype=F64), torch.tensor([0.6, 0.3], dtype=F64)
+    pts = torch.stack([a, (a + b) / 2, b])
+    agents = pts[[1, 2, 0]] + torch.tensor([0.0, 0.01], dtype=F64)
+    env.set_physical_state(agent_pos=agents.unsqueeze(0), agent_vel=torch.zeros(1, 3, 2),
+                           landmark_pos=torch.stack([a, b]).unsqueeze(0))
+    assert torch.allclose(env.physical_state()["goal_pos"][0], pts[[1, 2, 0]])
+    out = step(env, [[0, 0, 0]])
+    d = (env.physical_state()["agent_pos"][0] - pts[[1, 2, 0]]).norm(dim=-1).mean()
+    assert abs(float(out["next", "agents", "reward"][0, 0]) - 3 * -float(d)) < 1e-9  # team sum of -mean dist
+
+
+def test_delta_v_and_distance_in_metres():
+    env = make_env("cw", n_agents=1, n_obstacles=0, num_envs=1, dtype=F64, episode_length=6)
+    env.reset()
+    env.set_physical_state(agent_pos=[[[0.0, 0.0]]], agent_vel=torch.zeros(1, 1, 2), landmark_pos=[[[0.7, 0.7]]])
+    path = [env.physical_state()["agent_pos"][0, 0].clone()]
+    burns = [1, 1, 0, 3, 0, 2]
+    outs = []
+    for a in burns:
+        outs.append(step(env, [[a]]))
+        path.append(env.physical_state()["agent_pos"][0, 0].clone())
+    m = outs[-1]["next", "episode_metrics"][0]
+    names = env.metric_names
+    dv = float(m[names.index("delta_v_per_agent_mps")])
+    assert math.isclose(dv, 4 * 1.0 / 18.0 * 30.0, rel_tol=1e-12)  # 4 burns of 1 N on 18 kg for 30 s
+    dist_m = sum(float((path[k + 1] - path[k]).norm()) for k in range(6)) * 1e3
+    assert math.isclose(float(m[names.index("distance_per_agent_m")]), dist_m, rel_tol=1e-9)
+
+
+def test_goal_sharing_off_hides_other_agents_goals_only():
+    on = make_env("cw", n_agents=3, num_envs=2, seed=4, dtype=F64)
+    off = make_env("cw", n_agents=3, num_envs=2, seed=4, dtype=F64, goal_sharing=False)
+    a, b = on.reset()["agents", "node_features"], off.reset()["agents", "node_features"]
+    assert torch.equal(a[..., :4], b[..., :4])
+    for i in range(3):
+        assert torch.equal(a[:, i, i], b[:, i, i])  # own goal kept
+        others = [j for j in range(3) if j != i]
+        assert torch.all(b[:, i, others, 4:] == 0)
+    assert torch.equal(a[:, :, 3:, 4:], b[:, :, 3:, 4:])  # goals and obstacles unchanged
+
+
+def test_observation_noise_only_on_the_noisy_agent_and_noise_agent_type():
+    env = make_env("cw", n_agents=3, num_envs=256, seed=0, dtype=F64, noise_sigma=[0.5], noise_agent_type=True)
+    td = env.reset()
+    obs = td["agents", "observation"]
+    true_pos = env.physical_state()["agent_pos"]
+    err = obs[..., 2:4] - true_pos
+    assert abs(float(err[:, 0].std()) - 0.5) < 0.05
+    assert float(err[:, 1:].abs().max()) < 1e-12
+    types = td["agents", "node_type"][0, 0]
+    assert types[0].item() == 3 and types[1].item() == 0  # noise_agent, agent
+
+
+def test_natural_obstacles_follow_drift_free_orbits():
+    env = make_env("cw", n_agents=1, n_obstacles=2, num_envs=8, seed=2, dtype=F64, obstacle_motion="natural")
+    env.reset()
+    p0 = env.physical_state()["obstacle_pos"].clone()
+    outs = [step(env, [[0]] * 8) for _ in range(env.steps_per_episode)]
+    assert outs
+    p1 = env.physical_state()["obstacle_pos"]
+    assert float((p1 - p0).abs().max()) > 1e-3  # they move
+    # drift-free: radial coordinate stays within the initial ellipse, no secular along-track drift
+    n = env.mean_motion / 300.0
+    t = env.steps_per_episode * 30.0
+    x0 = p0[..., 0]
+    assert torch.allclose(p1[..., 0], x0 * math.cos(n * t), atol=1e-9)
