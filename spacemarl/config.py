@@ -1,0 +1,157 @@
+"""Structured run configuration: the one source of truth for every setting.
+
+Hydra YAML files under ``conf/`` only choose group options and override these defaults.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hydra.core.config_store import ConfigStore
+
+from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS, EnvConfig
+from spacemarl.errors import ConfigError, check_choice, check_range
+
+ALGORITHMS = ("random", "spacemarl", "rmappo")
+MODELS = ("graph", "mlp")
+GRAPH_BACKENDS = ("dense", "pyg")
+LOGGERS = ("csv", "wandb", "tensorboard")
+
+
+@dataclass
+class AlgorithmConfig:
+    """Recurrent MAPPO hyperparameters (SPEC 5); ``name`` picks the learner."""
+
+    name: str = "spacemarl"
+    lr: float = 7e-4
+    adam_eps: float = 1e-5
+    ppo_epochs: int = 10
+    num_minibatches: int = 1
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 0.01
+    value_loss_coeff: float = 1.0
+    huber_delta: float = 10.0
+    clip_value: bool = True
+    max_grad_norm: float = 10.0
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    chunk_length: int = 10
+    rollout_length: int = 50  # steps per world per iteration (a multiple of chunk_length)
+    value_normalization: bool = True
+    normalize_advantage: bool = True
+
+
+@dataclass
+class ModelConfig:
+    """Network shapes (SPEC 5)."""
+
+    name: str = "graph"
+    hidden: int = 64
+    recurrent: bool = True
+    type_embed_dim: int = 3
+    graph_hidden: int = 16
+    graph_heads: int = 3
+    graph_layers: int = 2
+    graph_backend: str = "dense"
+    critic_global_state: bool = False
+
+
+@dataclass
+class BudgetConfig:
+    """How long to train and how thoroughly to evaluate."""
+
+    name: str = "quick"
+    total_frames: int = 400_000  # env steps = world steps, summed over parallel worlds
+    num_envs: int = 64
+    eval_episodes: int = 100
+    eval_every: int = 25  # iterations between evaluations
+    checkpoint_every: int = 25  # iterations between checkpoints
+    transfer_frames: int = 0  # ground pre-training before the space run (+experiment=transfer)
+
+
+@dataclass
+class LoggerConfig:
+    backends: list[str] = field(default_factory=lambda: ["csv"])
+    wandb_project: str = "spacemarl"
+    wandb_mode: str = "auto"  # auto: online only when an account is configured, else offline
+    progress_bar: bool = True
+
+
+@dataclass
+class RunConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    experiment: str = "default"
+    entry: str = "train"  # train | evaluate | game.<table>
+    seed: int = 0
+    eval_seed: int = 12345
+    device: str = "cpu"
+    threads: int = 0  # torch threads; 0: all cores
+    resume: bool = False
+    init_from: str = ""
+    run_dir: str = "."
+
+
+def validate(cfg: RunConfig) -> RunConfig:
+    """Cross-field checks that a single dataclass field cannot express."""
+    cfg.env.validate()
+    check_choice("algorithm", cfg.algorithm.name, ALGORITHMS)
+    check_choice("model", cfg.model.name, MODELS)
+    check_choice("model.graph_backend", cfg.model.graph_backend, GRAPH_BACKENDS)
+    for b in cfg.logger.backends:
+        check_choice("logger.backends[]", b, LOGGERS)
+    check_choice("logger.wandb_mode", cfg.logger.wandb_mode, ("auto", "online", "offline", "disabled"))
+    a = cfg.algorithm
+    for key in ("lr", "clip_epsilon", "gamma", "gae_lambda"):
+        check_range(f"algorithm.{key}", getattr(a, key), 0.0, 1.0, low_inclusive=False)
+    for key in ("ppo_epochs", "num_minibatches", "chunk_length", "rollout_length"):
+        check_range(f"algorithm.{key}", getattr(a, key), 1)
+    check_range("budget.total_frames", cfg.budget.total_frames, 1)
+    check_range("budget.num_envs", cfg.budget.num_envs, 1)
+    check_range("budget.eval_episodes", cfg.budget.eval_episodes, 1)
+    check_range("budget.eval_every", cfg.budget.eval_every, 1)
+    if a.name == "spacemarl" and cfg.model.name != "graph":
+        raise ConfigError(f"algorithm=spacemarl needs model=graph, got model={cfg.model.name}; "
+                          "use algorithm=rmappo for model=mlp")
+    if cfg.model.name == "graph" and a.name != "random" and cfg.env.info_mode != "graph":
+        raise ConfigError(f"model=graph needs info_mode=graph, got info_mode={cfg.env.info_mode}; "
+                          "valid with model=mlp: local, global")
+    if a.name == "rmappo" and cfg.model.name == "mlp" and cfg.env.info_mode == "graph":
+        raise ConfigError("algorithm=rmappo model=mlp needs info_mode=local or info_mode=global, got graph")
+    if a.rollout_length % a.chunk_length and cfg.model.recurrent:
+        raise ConfigError(f"algorithm.rollout_length={a.rollout_length} must be a multiple of "
+                          f"algorithm.chunk_length={a.chunk_length}")
+    return cfg
+
+
+BUDGETS = {
+    "smoke": BudgetConfig(name="smoke", total_frames=3_200, num_envs=32, eval_episodes=8, eval_every=2,
+                          checkpoint_every=2, transfer_frames=1_600),
+    "quick": BudgetConfig(name="quick"),
+    "thesis": BudgetConfig(name="thesis", total_frames=2_000_000, num_envs=128, eval_episodes=100,
+                           eval_every=50, checkpoint_every=50, transfer_frames=200_000),
+}
+
+
+def register_configs() -> None:
+    """Register the schema and every group option in Hydra's ConfigStore."""
+    cs = ConfigStore.instance()
+    cs.store(name="base", node=RunConfig)
+    for d in DYNAMICS:
+        cs.store(group="env", name=d, node={"dynamics": d}, package="env")
+    for t in TASKS:
+        cs.store(group="task", name=t, node={"task": t}, package="env")
+    for m in INFO_MODES:
+        cs.store(group="info_mode", name=m, node={"info_mode": m}, package="env")
+    for a in ALGORITHMS:
+        cs.store(group="algorithm", name=a, node=AlgorithmConfig(name=a))
+    cs.store(group="model", name="graph", node=ModelConfig(name="graph"))
+    cs.store(group="model", name="mlp", node=ModelConfig(name="mlp"))
+    for name, b in BUDGETS.items():
+        cs.store(group="budget", name=name, node=b)
+    for lg in LOGGERS:
+        cs.store(group="logger", name=lg, node=LoggerConfig(backends=[lg]))
+    cs.store(group="logger", name="all", node=LoggerConfig(backends=list(LOGGERS)))
+    cs.store(group="logger", name="none", node=LoggerConfig(backends=[]))

@@ -1,0 +1,54 @@
+"""Hydra entry point: ``python -m spacemarl.run [group=option ...] [key=value ...]``."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from spacemarl.config import RunConfig, register_configs, validate
+from spacemarl.errors import ConfigError
+
+register_configs()
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+def dispatch(cfg: RunConfig) -> dict:
+    """Run what ``cfg.entry`` names and return its summary."""
+    if cfg.entry.startswith("game."):
+        from spacemarl.game import experiments
+        name = cfg.entry.split(".", 1)[1]
+        fn = getattr(experiments, name, None)
+        if fn is None:
+            valid = [k for k in dir(experiments) if k.startswith(("table", "fig"))]
+            raise ConfigError(f"entry={cfg.entry!r} is not a game experiment; valid: {', '.join(valid)}")
+        print(fn(Path(cfg.run_dir)))
+        return {}
+    if cfg.entry != "train":
+        raise ConfigError(f"entry={cfg.entry!r} is not valid; choose train or game.<table>")
+    from spacemarl.training.train import train
+    return train(cfg)
+
+
+def run(cfg: DictConfig) -> dict:
+    """Resolve, validate and run; a bad setting exits with one clear message (status 2)."""
+    try:
+        obj: RunConfig = OmegaConf.to_object(cfg)
+        if obj.run_dir == ".":
+            from hydra.core.hydra_config import HydraConfig
+            obj.run_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "."
+        validate(obj)
+        return dispatch(obj)
+    except ConfigError as e:
+        print(f"spacemarl: configuration error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+@hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,36 @@
+"""Training entry: build the learner named by the config and run it (or evaluate the random baseline)."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+
+from spacemarl.config import RunConfig
+from spacemarl.training.evaluation import evaluate, format_table
+from spacemarl.training.policy import RandomPolicy
+from spacemarl.utils.allocator import tune_allocator
+from spacemarl.utils.io import atomic_write_json
+
+
+def train(cfg: RunConfig) -> dict:
+    """Run ``cfg`` and return the final summary (also written to ``run_dir/summary.json``)."""
+    tune_allocator()
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    if cfg.algorithm.name == "random":
+        final = evaluate(RandomPolicy(seed=cfg.seed), cfg.env, cfg.budget.eval_episodes, cfg.eval_seed, cfg.device)
+        frames = 0
+    else:
+        from spacemarl.algorithms import run_algorithm
+        final, frames = run_algorithm(cfg)
+    summary = {"final_eval": final, "wall_time_s": time.time() - start, "frames": frames,
+               "algorithm": cfg.algorithm.name, "experiment": cfg.experiment, "seed": cfg.seed}
+    atomic_write_json(run_dir / "summary.json", summary)
+    print(format_table(final, title=f"{cfg.algorithm.name} on {cfg.env.dynamics}/{cfg.env.task}, "
+                                    f"N={cfg.env.n_agents}, M={cfg.env.n_obstacles}"))
+    print(f"summary: {run_dir / 'summary.json'}")
+    return summary
