@@ -6,7 +6,7 @@ import numpy as np
 
 from spacemarl.game.constants import WGS84_A, WGS84_F
 
-__all__ = ["density", "geodetic_altitude", "TABLE_8_4"]
+__all__ = ["density", "density_and_scale_height", "geodetic_altitude", "TABLE_8_4"]
 
 # base altitude h0 (km), nominal density rho0 (kg/m^3), scale height H (km)
 TABLE_8_4 = np.array([
@@ -22,12 +22,18 @@ TABLE_8_4 = np.array([
 ])
 
 
-def density(h_km: np.ndarray | float) -> np.ndarray:
-    """Density (kg/m^3) at geodetic altitude ``h_km``; below 0 km uses the sea-level band."""
+def density_and_scale_height(h_km: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Density (kg/m^3) and the band's scale height (km) at geodetic altitude ``h_km``;
+    below 0 km uses the sea-level band."""
     h = np.asarray(h_km, dtype=np.float64)
     i = np.clip(np.searchsorted(TABLE_8_4[:, 0], h, side="right") - 1, 0, len(TABLE_8_4) - 1)
     h0, rho0, H = TABLE_8_4[i, 0], TABLE_8_4[i, 1], TABLE_8_4[i, 2]
-    return rho0 * np.exp(-(h - h0) / H)
+    return rho0 * np.exp(-(h - h0) / H), H
+
+
+def density(h_km: np.ndarray | float) -> np.ndarray:
+    """Density (kg/m^3) at geodetic altitude ``h_km`` (Vallado 2013, Table 8-4)."""
+    return density_and_scale_height(h_km)[0]
 
 
 def geodetic_altitude(r_ecef_km: np.ndarray) -> np.ndarray:

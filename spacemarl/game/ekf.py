@@ -14,7 +14,8 @@ import numpy as np
 from spacemarl.game.orbit import ForceModel, propagate_stm
 from spacemarl.game.radar import Radar
 
-__all__ = ["EKF", "TrackingResult", "simulate_tracking", "default_q", "leo_truth_state"]
+__all__ = ["EKF", "TrackingResult", "simulate_tracking", "measurement_schedule", "default_q",
+           "leo_truth_state"]
 
 
 def default_q(sigma_acc_kms2: float = 1e-9) -> np.ndarray:
@@ -79,7 +80,7 @@ class TrackingResult:
     def nees(self) -> np.ndarray:
         """Normalised estimation error squared [K, B]."""
         e = self.truth - self.estimate
-        return np.einsum("kbi,kbij,kbj->kb", e, np.linalg.inv(self.P), e)
+        return np.einsum("kbi,kbi->kb", e, np.linalg.solve(self.P, e[..., None])[..., 0])
 
 
 def leo_truth_state() -> np.ndarray:
@@ -90,21 +91,29 @@ def leo_truth_state() -> np.ndarray:
     return np.concatenate([r, v])
 
 
+def measurement_schedule(x0: np.ndarray, duration_s: float, model: ForceModel, radar: Radar,
+                         dt_meas: float = 30.0) -> np.ndarray:
+    """Times on a ``dt_meas`` grid in (0, duration] at which the nominal trajectory from
+    ``x0`` is above the radar's elevation mask."""
+    grid = np.arange(dt_meas, duration_s + 1e-9, dt_meas)
+    xs = propagate_stm(model, 0.0, x0[None], grid, rtol=1e-9, atol=1e-9, stm=False)[0][:, 0]
+    return grid[radar.visible(grid, xs)]
+
+
 def simulate_tracking(x_truth0: np.ndarray, P0: np.ndarray, duration_s: float,
                       model: ForceModel | None = None, radar: Radar | None = None,
-                      Q: np.ndarray | None = None, dt_meas: float = 30.0,
-                      dt_coast: float = 600.0, n_runs: int = 1, seed: int = 0,
-                      extra_times: np.ndarray | None = None) -> TrackingResult:
+                      Q: np.ndarray | None = None, dt_meas: float = 30.0, n_runs: int = 1,
+                      seed: int = 0, extra_times: np.ndarray | None = None) -> TrackingResult:
     """Track B = ``n_runs`` realisations of a satellite with the radar.
 
     Truth and filter use ``model``; each truth run starts at ``x_truth0`` and receives
     discrete process noise drawn from Qd (so the filter model is statistically exact); each
     filter starts from a draw of N(x_truth0, P0). Epochs: every ``dt_meas`` s while the
-    truth is above the elevation mask (updates), else every ``dt_coast`` s (predict only),
-    plus ``extra_times``.
+    nominal truth is above the elevation mask (updates), plus ``extra_times`` and the end
+    (predict only).
     """
-    if duration_s <= 0 or dt_meas <= 0 or dt_coast <= 0:
-        raise ValueError("duration_s, dt_meas and dt_coast must be > 0")
+    if duration_s <= 0 or dt_meas <= 0:
+        raise ValueError("duration_s and dt_meas must be > 0")
     if n_runs < 1:
         raise ValueError(f"n_runs must be >= 1, got {n_runs}")
     model = model or ForceModel("j2", drag=True)
@@ -116,45 +125,31 @@ def simulate_tracking(x_truth0: np.ndarray, P0: np.ndarray, duration_s: float,
         raise ValueError("Q must be symmetric positive semi-definite")
     sqrtQ = U * np.sqrt(np.clip(lam, 0, None))
     B = n_runs
+    x_truth0 = np.asarray(x_truth0, dtype=np.float64)
     L = np.linalg.cholesky(P0 + 1e-30 * np.eye(6))
-    truth = np.tile(np.asarray(x_truth0, dtype=np.float64), (B, 1))
+    truth = np.tile(x_truth0, (B, 1))
     est = truth + (L @ rng.normal(size=(B, 6, 1)))[..., 0]
+    meas = measurement_schedule(x_truth0, duration_s, model, radar, dt_meas)
+    extra = np.asarray(extra_times if extra_times is not None else [], dtype=float)
+    extra = extra[(extra > 0) & (extra <= duration_s)]
+    epochs = np.unique(np.concatenate([meas, extra, [duration_s]]))
+    is_meas = np.isin(epochs, meas)
     # one batched propagation carries truths and filters together
     both = EKF(model, radar, np.concatenate([truth, est]), np.tile(P0, (2 * B, 1, 1)), 0.0, Q)
-    extra = np.sort(np.asarray(extra_times if extra_times is not None else [], dtype=float))
-    times, measured, T, X, Ps = [0.0], [False], [truth.copy()], [est.copy()], [both.P[B:].copy()]
+    T, X, Ps = [truth.copy()], [est.copy()], [both.P[B:].copy()]
     t = 0.0
-    while t < duration_s - 1e-9:
-        vis = bool(radar.visible(t, both.x[:1])[0])
-        step = dt_meas if vis else dt_coast
-        # do not step over the start of a pass by more than dt_meas
-        t_next = min(t + step, duration_s)
-        ex = extra[(extra > t + 1e-9) & (extra < t_next - 1e-9)]
-        if ex.size:
-            t_next = float(ex[0])
-        if not vis:
-            # look ahead for a rise inside the coast step and stop at it
-            probe = np.arange(t + dt_meas, t_next, dt_meas)
-            if probe.size:
-                xp = propagate_stm(model, t, both.x[:1], probe)[0][:, 0]
-                up = radar.visible(probe, xp)
-                if up.any():
-                    t_next = float(probe[int(np.argmax(up))])
-        Phi = both.predict(t_next)
-        # truth receives process noise ~ Qd; filter covariances keep the EKF prediction
-        # w = sqrt(dt) Phi Q^(1/2) n has covariance Qd = Phi Q Phi^T dt
+    for t_next, seen in zip(epochs, is_meas):
+        Phi = both.predict(float(t_next))
+        # truth process noise w = sqrt(dt) Phi Q^(1/2) n has covariance Qd = Phi Q Phi^T dt
         w = np.sqrt(t_next - t) * Phi[:B] @ (sqrtQ @ rng.normal(size=(B, 6, 1)))
         both.x[:B] += w[..., 0]
-        t = t_next
-        filt = EKF(model, radar, both.x[B:], both.P[B:], t, Q)
-        seen = bool(radar.visible(t, both.x[:1])[0])
+        t = float(t_next)
         if seen:
+            filt = EKF(model, radar, both.x[B:], both.P[B:], t, Q)
             filt.update(radar.sample(t, both.x[:B], rng))
-        both.x[B:], both.P[B:] = filt.x, filt.P
-        times.append(t)
-        measured.append(seen)
+            both.x[B:], both.P[B:] = filt.x, filt.P
         T.append(both.x[:B].copy())
         X.append(both.x[B:].copy())
         Ps.append(both.P[B:].copy())
-    return TrackingResult(np.array(times), np.array(measured), np.array(T), np.array(X),
-                          np.array(Ps))
+    return TrackingResult(np.concatenate([[0.0], epochs]), np.concatenate([[False], is_meas]),
+                          np.array(T), np.array(X), np.array(Ps))

@@ -51,6 +51,7 @@ def load_egm96(degree: int, order: int) -> tuple[np.ndarray, np.ndarray]:
     return C, S
 
 
+@lru_cache(maxsize=None)
 def j2_from_egm96() -> float:
     """J2 = -C20 (un-normalised) of EGM96."""
     return -load_egm96(2, 0)[0][2, 0]

@@ -12,9 +12,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from spacemarl.game.atmosphere import density, geodetic_altitude
+from spacemarl.game.atmosphere import density_and_scale_height, geodetic_altitude
 from spacemarl.game.constants import MU_EARTH, OMEGA_EARTH
-from spacemarl.game.gravity import accel_harmonics, accel_j2, accel_two_body, load_egm96
+from spacemarl.game.gravity import (accel_harmonics, accel_j2, accel_two_body, j2_from_egm96,
+                                    load_egm96)
+from spacemarl.game.constants import R_EARTH
 
 __all__ = ["ForceModel", "propagate", "propagate_stm", "rv_to_coe", "coe_to_rv",
            "check_times", "earth_rotation"]
@@ -88,13 +90,21 @@ class ForceModel:
         a_f = accel_harmonics(r_f, *self._CS)
         return np.einsum("...ji,...j->...i", Rm, a_f)
 
+    def _drag_terms(self, t: np.ndarray, r: np.ndarray, v: np.ndarray):
+        v_rel = v.copy()
+        v_rel[..., 0] += OMEGA_EARTH * r[..., 1]  # v - omega_E z x r
+        v_rel[..., 1] -= OMEGA_EARTH * r[..., 0]
+        th = self.theta0 + OMEGA_EARTH * t
+        c, s = np.cos(th), np.sin(th)
+        r_f = np.stack([c * r[..., 0] + s * r[..., 1], -s * r[..., 0] + c * r[..., 1],
+                        r[..., 2]], -1)
+        rho, H = density_and_scale_height(geodetic_altitude(r_f))  # kg/m^3, km
+        speed = np.sqrt(np.sum(v_rel * v_rel, -1))
+        return v_rel, rho, H, speed
+
     def drag_accel(self, t: np.ndarray, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-        w = np.array([0.0, 0.0, OMEGA_EARTH])
-        v_rel = v - np.cross(w, r)
-        r_f = np.einsum("...ij,...j->...i", earth_rotation(t, self.theta0), r)
-        rho = density(geodetic_altitude(r_f))  # kg/m^3
-        speed = np.linalg.norm(v_rel, axis=-1, keepdims=True)
-        return -0.5e3 * self.ballistic * rho[..., None] * speed * v_rel  # km/s^2
+        v_rel, rho, _, speed = self._drag_terms(t, r, v)
+        return -0.5e3 * self.ballistic * (rho * speed)[..., None] * v_rel  # km/s^2
 
     def accel(self, t: np.ndarray | float, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         t = np.broadcast_to(np.asarray(t, dtype=np.float64), r.shape[:-1])
@@ -103,8 +113,43 @@ class ForceModel:
             a = a + self.drag_accel(t, r, v)
         return a
 
-    def jacobian(self, t: float, r: np.ndarray, v: np.ndarray, h_r: float = 1e-3,
-                 h_v: float = 1e-6) -> np.ndarray:
+    def jacobian(self, t: float, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """d(accel)/d(r, v) ``[B, 3, 6]``: analytic for two-body/J2 and drag (density
+        gradient taken along r with the band's scale height), else central differences."""
+        if isinstance(self.gravity, tuple):
+            return self.jacobian_fd(t, r, v)
+        B = r.shape[0]
+        J = np.zeros((B, 3, 6))
+        rn2 = np.sum(r * r, -1)
+        rn = np.sqrt(rn2)
+        I3 = np.eye(3)
+        rr = r[:, :, None] * r[:, None, :]
+        J[:, :, :3] = -MU_EARTH / rn[:, None, None] ** 3 * (I3 - 3 * rr / rn2[:, None, None])
+        if self.gravity == "j2":
+            k = -1.5 * j2_from_egm96() * MU_EARTH * R_EARTH**2
+            z = r[:, 2]
+            c = np.array([1.0, 1.0, 3.0])
+            q = c[None, :] - 5 * (z * z / rn2)[:, None]  # [B, 3]
+            r5, r7, r9 = rn**-5, rn**-7, rn**-9
+            G = (I3[None] * (r5[:, None] * q)[:, :, None]
+                 - 5 * rr * (r7[:, None] * q)[:, :, None]
+                 + 10 * rr * (z * z * r9)[:, None, None])
+            G[:, :, 2] -= 10 * r * (z * r7)[:, None]
+            J[:, :, :3] += k * G
+        if self.drag:
+            w, rho, H, speed = self._drag_terms(t, r, v)
+            cb = 0.5e3 * self.ballistic
+            Dv = -cb * rho[:, None, None] * (speed[:, None, None] * I3
+                                             + w[:, :, None] * w[:, None, :] / speed[:, None, None])
+            S = np.array([[0.0, -OMEGA_EARTH, 0.0], [OMEGA_EARTH, 0.0, 0.0], [0.0, 0.0, 0.0]])
+            drho = -(rho / H)[:, None] * r / rn[:, None]  # d rho / d r, per km
+            a_over_rho = -cb * speed[:, None] * w
+            J[:, :, :3] += -Dv @ S + a_over_rho[:, :, None] * drho[:, None, :]
+            J[:, :, 3:] = Dv
+        return J
+
+    def jacobian_fd(self, t: float, r: np.ndarray, v: np.ndarray, h_r: float = 1e-3,
+                    h_v: float = 1e-6) -> np.ndarray:
         """d(accel)/d(r, v) ``[B, 3, 6]`` by central differences (batched)."""
         B = r.shape[0]
         E = np.eye(3)
@@ -174,12 +219,20 @@ def propagate(r0_km, v0_kms, times_s, gravity: GravitySpec = "two_body", drag: b
 
 
 def propagate_stm(model: ForceModel, t0: float, x0: np.ndarray, times_s: np.ndarray,
-                  rtol: float = 1e-10, atol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+                  rtol: float = 1e-10, atol: float = 1e-10, stm: bool = True
+                  ) -> tuple[np.ndarray, np.ndarray | None]:
     """Propagate states ``x0 [B, 6]`` and their state-transition matrices together
-    (variational equations dPhi/dt = F(x) Phi). Returns x [T, B, 6] and Phi [T, B, 6, 6]."""
+    (variational equations dPhi/dt = F(x) Phi). Returns x [T, B, 6] and Phi [T, B, 6, 6]
+    (None when ``stm`` is False)."""
     x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
     B = x0.shape[0]
     times = np.asarray(times_s, dtype=np.float64)
+    if not stm:
+        def g(t, y):
+            s = y.reshape(B, 6)
+            return np.concatenate([s[:, 3:], model.accel(t, s[:, :3], s[:, 3:])], 1).ravel()
+
+        return _solve(g, t0, x0.ravel(), times, rtol, atol).reshape(-1, B, 6), None
 
     def f(t, y):
         s = y[: 6 * B].reshape(B, 6)
