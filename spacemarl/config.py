@@ -90,7 +90,8 @@ class RunConfig:
     device: str = "cpu"
     threads: int = 0  # torch threads; 0: all cores
     resume: bool = False
-    init_from: str = ""
+    init_from: str = ""  # checkpoint whose actor and critic weights start this run
+    pretrain_dynamics: str = ""  # e.g. "ground": first train budget.transfer_frames there, then transfer
     run_dir: str = "."
 
 
@@ -109,6 +110,9 @@ def validate(cfg: RunConfig) -> RunConfig:
     for key in ("ppo_epochs", "num_minibatches", "chunk_length", "rollout_length"):
         check_range(f"algorithm.{key}", getattr(a, key), 1)
     check_range("budget.total_frames", cfg.budget.total_frames, 1)
+    if cfg.pretrain_dynamics:
+        check_choice("pretrain_dynamics", cfg.pretrain_dynamics, DYNAMICS)
+        check_range("budget.transfer_frames", cfg.budget.transfer_frames, 1)
     check_range("budget.num_envs", cfg.budget.num_envs, 1)
     check_range("budget.eval_episodes", cfg.budget.eval_episodes, 1)
     check_range("budget.eval_every", cfg.budget.eval_every, 1)

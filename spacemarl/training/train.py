@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -26,9 +27,19 @@ def train(cfg: RunConfig) -> dict:
         frames = 0
     else:
         from spacemarl.algorithms import run_algorithm
+        pre = {}
+        if cfg.pretrain_dynamics:
+            pre_cfg = replace(cfg, env=replace(cfg.env, dynamics=cfg.pretrain_dynamics), pretrain_dynamics="",
+                              budget=replace(cfg.budget, total_frames=cfg.budget.transfer_frames),
+                              run_dir=str(run_dir / "pretrain"))
+            pre_eval, pre_frames = run_algorithm(pre_cfg)
+            pre = {"pretrain": {"dynamics": cfg.pretrain_dynamics, "frames": pre_frames, "final_eval": pre_eval}}
+            cfg = replace(cfg, init_from=str(run_dir / "pretrain" / "checkpoint.pt"))
         final, frames = run_algorithm(cfg)
     summary = {"final_eval": final, "wall_time_s": time.time() - start, "frames": frames,
                "algorithm": cfg.algorithm.name, "experiment": cfg.experiment, "seed": cfg.seed}
+    if cfg.algorithm.name != "random":
+        summary.update(pre)
     atomic_write_json(run_dir / "summary.json", summary)
     print(format_table(final, title=f"{cfg.algorithm.name} on {cfg.env.dynamics}/{cfg.env.task}, "
                                     f"N={cfg.env.n_agents}, M={cfg.env.n_obstacles}"))

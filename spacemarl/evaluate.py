@@ -1,0 +1,85 @@
+"""Evaluate a saved policy: ``python -m spacemarl.evaluate checkpoint=PATH [n_agents=M] [episodes=100]
+[n_obstacles=K] [seed=S] [render=episode.gif]``.
+
+The number of agents may differ from training (graph policies are size-independent, thesis
+table 3.2); an MLP policy on global observations only fits its training size (clear error).
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import fields, replace
+
+import torch
+
+from spacemarl.config import ModelConfig
+from spacemarl.envs import EnvConfig, SatelliteEnv
+from spacemarl.errors import ConfigError
+from spacemarl.training.checkpoint import load_checkpoint, load_weights
+from spacemarl.training.evaluation import evaluate, format_table
+from spacemarl.training.policy import GreedyActorPolicy
+
+OPTIONS = {"checkpoint": str, "n_agents": int, "n_obstacles": int, "episodes": int, "seed": int, "render": str}
+
+
+def parse_args(argv: list[str]) -> dict:
+    out: dict = {}
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in OPTIONS:
+            raise ConfigError(f"argument {arg!r} is not valid; use key=value with key in: {', '.join(OPTIONS)}")
+        try:
+            out[key] = OPTIONS[key](value)
+        except ValueError:
+            raise ConfigError(f"{key}={value!r} is not a valid {OPTIONS[key].__name__}") from None
+    if "checkpoint" not in out:
+        raise ConfigError("checkpoint=PATH is required")
+    return out
+
+
+def load_policy(path: str, env_cfg: EnvConfig):
+    """Actor from a checkpoint, checked against the env it will act in."""
+    from spacemarl.models import build_actor_critic
+    ck = load_checkpoint(path)
+    model_cfg = ModelConfig(**ck["model"])
+    probe = SatelliteEnv(replace(env_cfg, num_envs=1), seed=0)
+    obs_dim = probe.observation_spec["agents", "observation"].shape[-1]
+    if obs_dim != ck["obs_dim"]:
+        raise ConfigError(f"checkpoint {path!r} was trained on observations of size {ck['obs_dim']}, this env gives "
+                          f"{obs_dim} (info_mode={env_cfg.info_mode}, n_agents={env_cfg.n_agents}); "
+                          "global observations fix the number of entities")
+    actor, _ = build_actor_critic(model_cfg, obs_dim=obs_dim, n_agents=env_cfg.n_agents)
+    load_weights(actor, ck["actor"], "actor", path)
+    actor.eval()
+    return actor, ck
+
+
+def main(argv: list[str] | None = None) -> dict:
+    try:
+        args = parse_args(sys.argv[1:] if argv is None else argv)
+        ck = load_checkpoint(args["checkpoint"])
+        names = {f.name for f in fields(EnvConfig)}
+        env_cfg = EnvConfig(**{k: v for k, v in ck["config"]["env"].items() if k in names})
+        changes = {k: args[k] for k in ("n_agents", "n_obstacles") if k in args}
+        env_cfg = replace(env_cfg, **changes).validate()
+        actor, ck = load_policy(args["checkpoint"], env_cfg)
+    except ConfigError as e:
+        print(f"spacemarl.evaluate: {e}", file=sys.stderr)
+        sys.exit(2)
+    policy = GreedyActorPolicy(actor)
+    seed = args.get("seed", ck["config"].get("eval_seed", 12345))
+    summary = evaluate(policy, env_cfg, args.get("episodes", 100), seed)
+    print(format_table(summary, title=f"{args['checkpoint']} on N={env_cfg.n_agents}, M={env_cfg.n_obstacles}"))
+    if "render" in args:
+        env = SatelliteEnv(replace(env_cfg, num_envs=1), seed=seed)
+        td = env.reset()
+        h = policy.initial_state(1, env.n_agents)
+        for _ in range(env.steps_per_episode):
+            action, h = policy.act(td, h, greedy=True)
+            td = env.step(td.set(("agents", "action"), action))["next"]
+        print(f"rendered: {env.render_episode(args['render'])}")
+    return summary
+
+
+if __name__ == "__main__":
+    with torch.no_grad():
+        main()
