@@ -1,0 +1,180 @@
+"""Entity-graph encoder of SpaceMARL (SPEC 5, thesis 3.3): type embedding -> Linear -> UniMP layers.
+
+Two backends share one set of parameters (the ``torch_geometric`` ``TransformerConv`` modules):
+
+* ``"pyg"``: the reference; runs ``TransformerConv`` on the graph from
+  :func:`spacemarl.envs.graph.to_pyg_batch` (one graph per world and agent view).
+* ``"dense"``: the same math as batched masked attention over dense tensors
+  ``[G, V, dst, src]`` (G worlds, V = N views, E entities). Only agents receive messages, so
+  attention is computed for agent destinations only; every other node gets just its root term
+  ``lin_skip(x)``. The last layer is only evaluated at the node each view is read out at (agent
+  i in view i).
+
+The encoder returns, for each agent i, the embedding of node i in its own view graph g(i).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+from torch_geometric.nn import TransformerConv
+
+BACKENDS = ("dense", "pyg")
+
+
+def _masked_softmax(scores: Tensor, mask: Tensor, has_edge: Tensor) -> Tensor:
+    """Softmax over the last dim restricted to ``mask``; a row without edges (``has_edge`` False) gives 0.
+
+    PyG semantics (``torch_geometric.utils.softmax``: softmax per destination over its incoming
+    edges, an empty set contributes nothing); masked entries get the most negative finite value so
+    that their weight underflows to exactly 0 and no NaN/inf reaches the backward pass.
+    """
+    s = scores.masked_fill(~mask, torch.finfo(scores.dtype).min)
+    return torch.softmax(s, -1) * has_edge
+
+
+class GraphEncoder(nn.Module):
+    """Own-node embedding of every agent in its entity graph, ``[*, N, hidden]``.
+
+    Args:
+        node_features: node feature width F (6: [p_j - p_i, v_j - v_i, goal_j - p_i]).
+        n_types: number of entity types (agent, goal, obstacle, noise_agent).
+        type_embed_dim: width of the learned entity-type embedding.
+        hidden: width of the embedding layer and of every UniMP layer.
+        heads: attention heads per UniMP layer (averaged: ``concat=False``).
+        layers: number of UniMP (TransformerConv) layers = message-passing hops.
+        backend: ``"dense"`` (fast) or ``"pyg"`` (reference); same parameters, same outputs.
+    """
+
+    def __init__(self, node_features: int = 6, n_types: int = 4, type_embed_dim: int = 3, hidden: int = 16,
+                 heads: int = 3, layers: int = 2, backend: str = "dense"):
+        super().__init__()
+        if backend not in BACKENDS:
+            raise ValueError(f"backend={backend!r}; valid: {', '.join(BACKENDS)}")
+        if layers < 1:
+            raise ValueError(f"layers={layers}; need at least 1 message-passing layer")
+        self.node_features, self.hidden, self.heads, self.n_layers = node_features, hidden, heads, layers
+        self.backend = backend
+        self.type_embed = nn.Embedding(n_types, type_embed_dim)
+        self.embed = nn.Linear(node_features + type_embed_dim, hidden)
+        self.convs = nn.ModuleList(
+            TransformerConv(hidden, hidden, heads=heads, concat=False, edge_dim=1, root_weight=True)
+            for _ in range(layers))
+
+    # ------------------------------------------------------------------ public
+    def forward(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor) -> Tensor:
+        """Inputs as the env emits them: ``node_features`` [*, N, E, F], ``node_type`` [*, N, E],
+        ``edge_mask`` [*, N, E] (edge from entity j into agent k), ``edge_dist`` [*, N, E].
+        Returns [*, N, hidden]: agent i's node embedding in view i."""
+        *lead, n, e, f = node_features.shape
+        if f != self.node_features:
+            raise ValueError(f"node_features has {f} features per node, encoder expects {self.node_features}")
+        if node_type.shape[-2:] != (n, e) or edge_mask.shape[-2:] != (n, e) or edge_dist.shape[-2:] != (n, e):
+            raise ValueError(f"node_type/edge_mask/edge_dist must end in (N, E)=({n}, {e}); got "
+                             f"{tuple(node_type.shape)}, {tuple(edge_mask.shape)}, {tuple(edge_dist.shape)}")
+        if self.backend == "pyg":
+            out = self._forward_pyg(node_features, node_type, edge_mask, edge_dist)
+        else:
+            out = self._forward_dense(node_features.reshape(-1, n, e, f), node_type.reshape(-1, n, e),
+                                      edge_mask.reshape(-1, n, e), edge_dist.reshape(-1, n, e))
+        return out.reshape(*lead, n, self.hidden)
+
+    def node_input(self, node_features: Tensor, node_type: Tensor) -> Tensor:
+        """Embedding layer: ReLU(Linear([features, type_embedding])), [..., hidden]."""
+        # Linear([f, emb(type)]) = W_f f + (W_t emb)[type] + b: the type part as a one-hot product
+        # (the same numbers as nn.Embedding, with a much cheaper backward than an index scatter).
+        n_f = node_features.shape[-1]
+        w_type = self.embed.weight[:, n_f:] @ self.type_embed.weight.T  # [hidden, n_types]
+        weight = torch.cat([self.embed.weight[:, :n_f], w_type], 1)
+        onehot = torch.nn.functional.one_hot(node_type, self.type_embed.num_embeddings).to(node_features.dtype)
+        return torch.relu(torch.nn.functional.linear(torch.cat([node_features, onehot], -1), weight, self.embed.bias))
+
+    # ------------------------------------------------------------------ reference backend
+    def _forward_pyg(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor) -> Tensor:
+        from spacemarl.envs.graph import to_pyg_batch
+        n, e = node_features.shape[-3], node_features.shape[-2]
+        g = to_pyg_batch(node_features, node_type, edge_mask, edge_dist)
+        x = self.node_input(g.x, g.node_type)
+        edge_attr = g.edge_attr.to(x.dtype)
+        for conv in self.convs:
+            x = torch.relu(conv(x, g.edge_index, edge_attr))
+        x = x.view(-1, n, e, self.hidden)
+        own = torch.arange(n, device=x.device)
+        return x[:, own, own]  # node i of view i
+
+    # ------------------------------------------------------------------ dense backend
+    def _forward_dense(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor) -> Tensor:
+        """[G, V=N, E, F] -> [G, N, hidden]; the world graph (mask, dist [G, N, E]) is shared by all views."""
+        n = node_features.shape[1]
+        x = self.node_input(node_features, node_type)  # [G, V, E, H]
+        dist = edge_dist.to(x.dtype)
+        for conv in self.convs[:-1]:
+            x = torch.relu(self._dense_layer(conv, x, edge_mask, dist, n))
+        own = torch.arange(n, device=x.device)
+        return torch.relu(self._dense_readout(self.convs[-1], x, edge_mask, dist, own))
+
+    def _fused_weights(self, conv: TransformerConv) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """TransformerConv weights folded for the dense path (h heads, H inputs, C outputs).
+
+        score_h(i, j) = q_h(x_i) . (k_h(x_j) + d_ij w_h) / sqrt(C), q_h = Wq_h x + bq_h, k_h = Wk_h x + bk_h.
+        Terms constant in j cancel in the softmax, so score_h = [Wk_h^T q_h(x_i)] . x_j + d_ij [w_h . q_h(x_i)]
+        (scaled): one query linear ``x_i -> (h*H | h)``, keys = the raw features x_j. Values are linear,
+        so the head-mean of sum_j a_ihj (Wv_h x_j + bv_h + d_ij w_h) is one linear map of
+        (sum_j a_ihj x_j, sum_j a_ihj, sum_j a_ihj d_ij); the root term ``lin_skip`` joins it.
+        Returns (query weight [h*H + h, H], query bias [h*H + h], out weight [C, H + h*H + 2h], out bias [C]).
+        """
+        h, c = self.heads, conv.out_channels
+        scale = 1.0 / math.sqrt(c)
+        wq = conv.lin_query.weight.view(h, c, -1)  # [h, C, H]
+        bq = conv.lin_query.bias.view(h, c)
+        wk = conv.lin_key.weight.view(h, c, -1)  # [h, C, H]
+        w_e = conv.lin_edge.weight.view(h, c)  # edge embedding = d * w_e (edge_dim 1, no bias)
+        q_w = torch.cat([torch.einsum("hcx,hcy->hxy", wk, wq).reshape(-1, wq.shape[-1]),  # Wk_h^T Wq_h
+                         torch.einsum("hc,hcy->hy", w_e, wq)], 0) * scale
+        q_b = torch.cat([torch.einsum("hcx,hc->hx", wk, bq).reshape(-1), (w_e * bq).sum(-1)], 0) * scale
+        wv = conv.lin_value.weight.view(h, c, -1)  # [h, C, H]
+        bv = conv.lin_value.bias.view(h, c)
+        o_w = torch.cat([conv.lin_skip.weight, wv.permute(1, 0, 2).reshape(c, -1) / h, bv.T / h, w_e.T / h], 1)
+        return q_w, q_b, o_w, conv.lin_skip.bias
+
+    def _attend(self, q: Tensor, x: Tensor, d: Tensor, mask: Tensor) -> Tensor:
+        """Masked attention of destination rows over source nodes of each view.
+
+        q [GV, R, h*H + h] (R destination rows), x [GV, E, H], d and mask broadcastable to
+        [G, V, R, h, E] after viewing scores as such (callers pass them shaped for that).
+        Returns [GV, R, h*H + 2h]: per head (sum_j a x_j, sum_j a, sum_j a d).
+        """
+        gv, r, _ = q.shape
+        h, hid = self.heads, x.shape[-1]
+        g = d.shape[0]
+        qk, qe = q[..., :h * hid].reshape(gv, r * h, hid), q[..., h * hid:]
+        scores = torch.bmm(qk, x.transpose(1, 2)).view(g, -1, r, h, x.shape[1])
+        scores = torch.addcmul(scores, qe.reshape(g, -1, r, h, 1), d)  # + d_ij (w_h . q_h(x_i))
+        has_edge = mask.any(-1, keepdim=True)
+        alpha = _masked_softmax(scores, mask, has_edge)  # [G, V, R, h, E]
+        z = torch.bmm(alpha.view(gv, r * h, -1), x).view(gv, r, h * hid)
+        a_sum = has_edge.to(x.dtype).expand(g, scores.shape[1], r, h, 1).reshape(gv, r, h)  # sum_j a = 1 or 0
+        return torch.cat([z, a_sum, (alpha * d).sum(-1).view(gv, r, h)], -1)
+
+    def _dense_layer(self, conv: TransformerConv, x: Tensor, mask: Tensor, dist: Tensor, n: int) -> Tensor:
+        """One TransformerConv update of every node of every view; x [G, V, E, H] -> [G, V, E, C]."""
+        g, v, e, hid = x.shape
+        q_w, q_b, o_w, o_b = self._fused_weights(conv)
+        xf = x.reshape(g * v, e, hid)
+        xa = xf[:, :n]  # agent nodes: the only destinations
+        q = torch.nn.functional.linear(xa, q_w, q_b)  # [GV, N, h*H + h]
+        feats = self._attend(q, xf, dist.view(g, 1, n, 1, e), mask.view(g, 1, n, 1, e))
+        agents = torch.nn.functional.linear(torch.cat([xa, feats], -1), o_w, o_b)  # [GV, N, C]
+        others = conv.lin_skip(xf[:, n:])  # non-agents receive nothing: root term only
+        return torch.cat([agents, others], 1).view(g, v, e, -1)
+
+    def _dense_readout(self, conv: TransformerConv, x: Tensor, mask: Tensor, dist: Tensor, own: Tensor) -> Tensor:
+        """TransformerConv update of node i in view i only; x [G, V, E, H] -> [G, N, C]."""
+        g, v, e, hid = x.shape
+        q_w, q_b, o_w, o_b = self._fused_weights(conv)
+        xf = x.reshape(g * v, e, hid)
+        xo = x[:, own, own].reshape(g * v, 1, hid)  # node i of view i
+        q = torch.nn.functional.linear(xo, q_w, q_b)  # [GV, 1, h*H + h]
+        feats = self._attend(q, xf, dist.view(g, v, 1, 1, e), mask.view(g, v, 1, 1, e))  # row i of the graph
+        return torch.nn.functional.linear(torch.cat([xo, feats], -1), o_w, o_b).view(g, v, -1)
