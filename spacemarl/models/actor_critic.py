@@ -1,0 +1,217 @@
+"""Actors and critics of SpaceMARL (graph) and RMAPPO (MLP), shared across agents (SPEC 5).
+
+Every module maps the ``"agents"`` entries of an observation tensordict to per-agent outputs
+through the same two methods (see :mod:`spacemarl.models` for the contract):
+
+* ``step(agents, h, is_init) -> (out [*, N, D], h_new [*, N, S])``: one time step.
+* ``sequence(agents, h0, is_init) -> (out [*, T, N, D], h_last [*, N, S])``: T steps at once.
+
+``agents`` is anything indexable by key (``TensorDictBase`` or ``dict``) holding
+``observation`` [*, N, obs_dim] and, for graph models, ``node_features``, ``node_type``,
+``edge_mask``, ``edge_dist``. ``is_init`` marks the steps at which an episode starts: the
+recurrent state is reset to zero before such a step is processed.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Union
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor, nn
+
+from spacemarl.models.graph_encoder import GraphEncoder
+
+AgentsLike = Union[TensorDictBase, Mapping[str, Tensor]]
+
+GRAPH_KEYS = ("node_features", "node_type", "edge_mask", "edge_dist")
+
+
+def _init_linear(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class RecurrentMLP(nn.Module):
+    """MLP(in -> hidden -> hidden, ReLU) -> GRU(hidden) -> Linear head, on flat batches [M, ...].
+
+    With ``recurrent=False`` it is MLP -> head; the hidden state is passed through untouched.
+    Initialisation as in MAPPO: orthogonal, gain sqrt(2) for hidden layers, ``head_gain`` for the head.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, hidden: int = 64, recurrent: bool = True, head_gain: float = 0.01):
+        super().__init__()
+        self.in_dim, self.out_dim, self.hidden, self.recurrent = in_dim, out_dim, hidden, recurrent
+        relu_gain = math.sqrt(2.0)
+        self.mlp = nn.Sequential(_init_linear(nn.Linear(in_dim, hidden), relu_gain), nn.ReLU(),
+                                 _init_linear(nn.Linear(hidden, hidden), relu_gain), nn.ReLU())
+        self.gru = nn.GRUCell(hidden, hidden) if recurrent else None
+        if self.gru is not None:
+            nn.init.orthogonal_(self.gru.weight_ih)
+            nn.init.orthogonal_(self.gru.weight_hh)
+            nn.init.zeros_(self.gru.bias_ih)
+            nn.init.zeros_(self.gru.bias_hh)
+        self.head = _init_linear(nn.Linear(hidden, out_dim), head_gain)
+
+    @property
+    def state_size(self) -> int:
+        """Width of the recurrent state (kept = hidden even without recurrence, for uniform buffers)."""
+        return self.hidden
+
+    def forward_step(self, x: Tensor, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
+        """x [M, in], h [M, hidden], is_init [M] bool -> (out [M, out], h_new [M, hidden])."""
+        feat = self.mlp(x)
+        if self.gru is None:
+            return self.head(feat), h
+        h = torch.where(is_init.unsqueeze(-1), torch.zeros_like(h), h)
+        h = self.gru(feat, h)
+        return self.head(h), h
+
+    def forward_sequence(self, x: Tensor, h0: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
+        """x [M, T, in], h0 [M, hidden], is_init [M, T] bool -> (out [M, T, out], h_last [M, hidden]).
+
+        Equals ``forward_step`` applied for t = 0..T-1; the MLP runs once on all steps, the GRU loops over T.
+        """
+        feat = self.mlp(x)
+        if self.gru is None:
+            return self.head(feat), h0
+        h, zero, outs = h0, torch.zeros_like(h0), []
+        for t in range(x.shape[1]):
+            h = self.gru(feat[:, t], torch.where(is_init[:, t].unsqueeze(-1), zero, h))
+            outs.append(h)
+        return self.head(torch.stack(outs, 1)), h
+
+
+class AgentNet(nn.Module):
+    """Base of every actor and critic: per-agent input features -> shared :class:`RecurrentMLP`.
+
+    Subclasses implement :meth:`features` (``agents`` [*, N] -> [*, N, in_dim]).
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, hidden: int, recurrent: bool, head_gain: float):
+        super().__init__()
+        self.core = RecurrentMLP(in_dim, out_dim, hidden, recurrent, head_gain)
+
+    @property
+    def state_size(self) -> int:
+        return self.core.state_size
+
+    @property
+    def out_dim(self) -> int:
+        return self.core.out_dim
+
+    def features(self, agents: AgentsLike) -> Tensor:
+        raise NotImplementedError
+
+    def initial_state(self, batch_shape: int | tuple[int, ...] | torch.Size, n_agents: int,
+                      device: torch.device | str | None = None) -> Tensor:
+        """Zero recurrent state [*batch_shape, N, state_size]."""
+        if isinstance(batch_shape, int):
+            batch_shape = (batch_shape,)
+        p = next(self.parameters())
+        return torch.zeros(*batch_shape, n_agents, self.state_size, dtype=p.dtype,
+                           device=p.device if device is None else device)
+
+    @staticmethod
+    def _agent_mask(is_init: Tensor, shape: torch.Size) -> Tensor:
+        """is_init [*], [*, 1] or [*, N] -> bool [*, N] for a batch of agent shape ``shape`` = (*, N)."""
+        is_init = is_init.to(torch.bool)
+        if is_init.dim() == len(shape) - 1:
+            is_init = is_init.unsqueeze(-1)
+        return is_init.expand(shape)
+
+    def step(self, agents: AgentsLike, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
+        """One step. agents [*, N], h [*, N, S], is_init [*], [*, 1] or [*, N] (bool).
+        Returns (out [*, N, out_dim], h_new [*, N, S])."""
+        x = self.features(agents)
+        lead = x.shape[:-1]
+        init = self._agent_mask(is_init, lead)
+        out, h_new = self.core.forward_step(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1]),
+                                            init.reshape(-1))
+        return out.view(*lead, -1), h_new.view(*lead, -1)
+
+    def sequence(self, agents: AgentsLike, h0: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
+        """T steps. agents [*, T, N], h0 [*, N, S] (state before step 0), is_init [*, T], [*, T, 1] or [*, T, N].
+        Returns (out [*, T, N, out_dim], h_last [*, N, S])."""
+        x = self.features(agents)  # [*, T, N, in]
+        *lead, t, n, d = x.shape
+        init = self._agent_mask(is_init, x.shape[:-1])
+        xs = x.movedim(-2, -3).reshape(-1, t, d)  # [(*, N), T, in]
+        init = init.movedim(-1, -2).reshape(-1, t)
+        out, h_last = self.core.forward_sequence(xs, h0.reshape(-1, h0.shape[-1]), init)
+        out = out.view(*lead, n, t, -1).movedim(-3, -2)  # [*, T, N, out]
+        return out, h_last.view(*lead, n, -1)
+
+    def forward(self, agents: AgentsLike, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
+        """Alias of :meth:`step`."""
+        return self.step(agents, h, is_init)
+
+
+def _graph_inputs(agents: AgentsLike) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    try:
+        return tuple(agents[k] for k in GRAPH_KEYS)  # type: ignore[return-value]
+    except KeyError as err:
+        raise KeyError(f"graph models need agents entries {GRAPH_KEYS} (env info_mode='graph'); missing {err}")
+
+
+class GraphActor(AgentNet):
+    """pi(a_i | o_i, g(i)): [own-node embedding in g(i) (graph_hidden), local observation] -> logits."""
+
+    def __init__(self, encoder: GraphEncoder, obs_dim: int = 6, n_actions: int = 5, hidden: int = 64,
+                 recurrent: bool = True):
+        super().__init__(encoder.hidden + obs_dim, n_actions, hidden, recurrent, head_gain=0.01)
+        self.encoder = encoder
+
+    def features(self, agents: AgentsLike) -> Tensor:
+        emb = self.encoder(*_graph_inputs(agents))
+        return torch.cat([emb, agents["observation"].to(emb.dtype)], -1)
+
+
+class GraphCritic(AgentNet):
+    """V: X_agg = mean over the N agents of their own-node embeddings, the same for every agent.
+
+    With ``global_state=True`` the concatenated local observations of all agents are appended
+    (fixes the input size to ``n_agents``).
+    """
+
+    def __init__(self, encoder: GraphEncoder, hidden: int = 64, recurrent: bool = True, global_state: bool = False,
+                 obs_dim: int = 6, n_agents: int | None = None):
+        if global_state and n_agents is None:
+            raise ValueError("GraphCritic(global_state=True) needs n_agents")
+        extra = obs_dim * n_agents if global_state else 0
+        super().__init__(encoder.hidden + extra, 1, hidden, recurrent, head_gain=1.0)
+        self.encoder, self.global_state = encoder, global_state
+
+    def features(self, agents: AgentsLike) -> Tensor:
+        emb = self.encoder(*_graph_inputs(agents))  # [*, N, H]
+        x = emb.mean(-2, keepdim=True).expand_as(emb)
+        if self.global_state:
+            obs = agents["observation"].to(emb.dtype)
+            x = torch.cat([x, obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1)], -1)
+        return x
+
+
+class MLPActor(AgentNet):
+    """RMAPPO actor on the agent's own observation vector (local or global info mode)."""
+
+    def __init__(self, obs_dim: int, n_actions: int = 5, hidden: int = 64, recurrent: bool = True):
+        super().__init__(obs_dim, n_actions, hidden, recurrent, head_gain=0.01)
+
+    def features(self, agents: AgentsLike) -> Tensor:
+        return agents["observation"]
+
+
+class MLPCritic(AgentNet):
+    """RMAPPO centralised critic: all agents' observations concatenated, broadcast to every agent."""
+
+    def __init__(self, obs_dim: int, n_agents: int, hidden: int = 64, recurrent: bool = True):
+        super().__init__(obs_dim * n_agents, 1, hidden, recurrent, head_gain=1.0)
+        self.n_agents = n_agents
+
+    def features(self, agents: AgentsLike) -> Tensor:
+        obs = agents["observation"]
+        if obs.shape[-2] != self.n_agents:
+            raise ValueError(f"MLPCritic was built for n_agents={self.n_agents}, got {obs.shape[-2]} agents")
+        return obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1)
