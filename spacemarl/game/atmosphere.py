@@ -37,14 +37,16 @@ def density(h_km: np.ndarray | float) -> np.ndarray:
 
 
 def geodetic_altitude(r_ecef_km: np.ndarray) -> np.ndarray:
-    """Height above the WGS84 ellipsoid (km) for Earth-fixed positions ``[..., 3]``
-    (Bowring's iteration, 3 steps: sub-millimetre for LEO)."""
+    """Height above the WGS84 ellipsoid (km) for Earth-fixed positions ``[..., 3]``.
+
+    One fixed-point step on the geodetic latitude; the height formula is stationary in the
+    latitude, so the error is ~r dlat^2 / 2 (below 1 cm up to GEO altitudes)."""
     r = np.asarray(r_ecef_km, dtype=np.float64)
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
     p = np.hypot(x, y)
     e2 = WGS84_F * (2.0 - WGS84_F)
     lat = np.arctan2(z, p * (1.0 - e2))
-    for _ in range(3):
+    for _ in range(1):
         N = WGS84_A / np.sqrt(1.0 - e2 * np.sin(lat) ** 2)
         lat = np.arctan2(z + e2 * N * np.sin(lat), p)
     N = WGS84_A / np.sqrt(1.0 - e2 * np.sin(lat) ** 2)

@@ -54,8 +54,17 @@ class EKF:
         self.t = t_new
         return Phi
 
-    def update(self, y: np.ndarray) -> None:
-        """Measurement update with y [B, 4] taken at the filter's current time."""
+    def update(self, y: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Measurement update with y [B, 4] taken at the filter's current time; only the
+        filters where ``mask`` is True are updated."""
+        if mask is not None:
+            idx = np.flatnonzero(mask)
+            if idx.size == 0:
+                return
+            sub = EKF(self.model, self.radar, self.x[idx], self.P[idx], self.t, self.Q)
+            sub.update(y[idx])
+            self.x[idx], self.P[idx] = sub.x, sub.P
+            return
         H = self.radar.jacobian(self.t, self.x)
         Ht = np.swapaxes(H, 1, 2)
         S = H @ self.P @ Ht + self.radar.R
@@ -104,13 +113,14 @@ def simulate_tracking(x_truth0: np.ndarray, P0: np.ndarray, duration_s: float,
                       model: ForceModel | None = None, radar: Radar | None = None,
                       Q: np.ndarray | None = None, dt_meas: float = 30.0, n_runs: int = 1,
                       seed: int = 0, extra_times: np.ndarray | None = None) -> TrackingResult:
-    """Track B = ``n_runs`` realisations of a satellite with the radar.
+    """Track ``n_runs`` realisations of one satellite (``x_truth0`` [6]) or of each of S
+    satellites (``x_truth0`` [S, 6]; runs ordered satellite-major) with the radar.
 
-    Truth and filter use ``model``; each truth run starts at ``x_truth0`` and receives
+    Truth and filter use ``model``; each truth run starts at its ``x_truth0`` and receives
     discrete process noise drawn from Qd (so the filter model is statistically exact); each
-    filter starts from a draw of N(x_truth0, P0). Epochs: every ``dt_meas`` s while the
-    nominal truth is above the elevation mask (updates), plus ``extra_times`` and the end
-    (predict only).
+    filter starts from a draw of N(truth, P0). Epochs: every ``dt_meas`` s while a nominal
+    truth is above the elevation mask (updates of that satellite's filters), plus
+    ``extra_times`` and the end (predict only).
     """
     if duration_s <= 0 or dt_meas <= 0:
         raise ValueError("duration_s and dt_meas must be > 0")
@@ -124,32 +134,41 @@ def simulate_tracking(x_truth0: np.ndarray, P0: np.ndarray, duration_s: float,
     if lam.min() < -1e-12 * max(lam.max(), 1e-300):
         raise ValueError("Q must be symmetric positive semi-definite")
     sqrtQ = U * np.sqrt(np.clip(lam, 0, None))
-    B = n_runs
     x_truth0 = np.asarray(x_truth0, dtype=np.float64)
+    single = x_truth0.ndim == 1
+    sats = np.atleast_2d(x_truth0)
+    S = sats.shape[0]
+    B = S * n_runs
     L = np.linalg.cholesky(P0 + 1e-30 * np.eye(6))
-    truth = np.tile(x_truth0, (B, 1))
+    truth = np.repeat(sats, n_runs, axis=0)
     est = truth + (L @ rng.normal(size=(B, 6, 1)))[..., 0]
-    meas = measurement_schedule(x_truth0, duration_s, model, radar, dt_meas)
+    grid = np.arange(dt_meas, duration_s + 1e-9, dt_meas)
+    nominal = propagate_stm(model, 0.0, sats, grid, rtol=1e-9, atol=1e-9, stm=False)[0]
+    vis = radar.visible(grid[:, None], nominal)  # [G, S]
     extra = np.asarray(extra_times if extra_times is not None else [], dtype=float)
     extra = extra[(extra > 0) & (extra <= duration_s)]
-    epochs = np.unique(np.concatenate([meas, extra, [duration_s]]))
-    is_meas = np.isin(epochs, meas)
+    meas_t = grid[vis.any(1)]
+    epochs = np.unique(np.concatenate([meas_t, extra, [duration_s]]))
+    seen = np.zeros((epochs.size, S), dtype=bool)
+    seen[np.isin(epochs, grid)] = vis[np.isin(grid, epochs)]
     # one batched propagation carries truths and filters together
     both = EKF(model, radar, np.concatenate([truth, est]), np.tile(P0, (2 * B, 1, 1)), 0.0, Q)
     T, X, Ps = [truth.copy()], [est.copy()], [both.P[B:].copy()]
     t = 0.0
-    for t_next, seen in zip(epochs, is_meas):
+    for t_next, s in zip(epochs, seen):
         Phi = both.predict(float(t_next))
         # truth process noise w = sqrt(dt) Phi Q^(1/2) n has covariance Qd = Phi Q Phi^T dt
         w = np.sqrt(t_next - t) * Phi[:B] @ (sqrtQ @ rng.normal(size=(B, 6, 1)))
         both.x[:B] += w[..., 0]
         t = float(t_next)
-        if seen:
+        if s.any():
+            mask = np.repeat(s, n_runs)
             filt = EKF(model, radar, both.x[B:], both.P[B:], t, Q)
-            filt.update(radar.sample(t, both.x[:B], rng))
+            filt.update(radar.sample(t, both.x[:B], rng), mask)
             both.x[B:], both.P[B:] = filt.x, filt.P
         T.append(both.x[:B].copy())
         X.append(both.x[B:].copy())
         Ps.append(both.P[B:].copy())
-    return TrackingResult(np.concatenate([[0.0], epochs]), np.concatenate([[False], is_meas]),
+    seen = np.concatenate([np.zeros((1, S), dtype=bool), seen])
+    return TrackingResult(np.concatenate([[0.0], epochs]), seen[:, 0] if single else seen,
                           np.array(T), np.array(X), np.array(Ps))

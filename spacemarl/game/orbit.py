@@ -113,12 +113,27 @@ class ForceModel:
             a = a + self.drag_accel(t, r, v)
         return a
 
+    def accel_and_jacobian(self, t: float, r: np.ndarray, v: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """Acceleration [B, 3] and its Jacobian [B, 3, 6] (see ``jacobian``)."""
+        if isinstance(self.gravity, tuple):
+            return self.accel(t, r, v), self.jacobian_fd(t, r, v)
+        J, drag = self._jacobian(t, r, v)
+        a = self.gravity_accel(np.broadcast_to(t, r.shape[:-1]), r)
+        if drag is not None:
+            a = a + drag
+        return a, J
+
     def jacobian(self, t: float, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """d(accel)/d(r, v) ``[B, 3, 6]``: analytic for two-body/J2 and drag (density
         gradient taken along r with the band's scale height), else central differences."""
         if isinstance(self.gravity, tuple):
             return self.jacobian_fd(t, r, v)
+        return self._jacobian(t, r, v)[0]
+
+    def _jacobian(self, t: float, r: np.ndarray, v: np.ndarray):
         B = r.shape[0]
+        drag = None
         J = np.zeros((B, 3, 6))
         rn2 = np.sum(r * r, -1)
         rn = np.sqrt(rn2)
@@ -146,7 +161,8 @@ class ForceModel:
             a_over_rho = -cb * speed[:, None] * w
             J[:, :, :3] += -Dv @ S + a_over_rho[:, :, None] * drho[:, None, :]
             J[:, :, 3:] = Dv
-        return J
+            drag = a_over_rho * rho[:, None]
+        return J, drag
 
     def jacobian_fd(self, t: float, r: np.ndarray, v: np.ndarray, h_r: float = 1e-3,
                     h_v: float = 1e-6) -> np.ndarray:
@@ -168,8 +184,8 @@ class ForceModel:
         return np.concatenate([np.swapaxes(Jr, 1, 2), np.swapaxes(Jv, 1, 2)], 2)
 
 
-def _solve(fun, t0: float, y0: np.ndarray, times: np.ndarray, rtol: float, atol: float
-           ) -> np.ndarray:
+def _solve(fun, t0: float, y0: np.ndarray, times: np.ndarray, rtol: float, atol: float,
+           first_step: float = 30.0) -> np.ndarray:
     """Integrate from t0 to each of ``times`` (either side of t0); returns [T, n]."""
     out = np.empty((times.size, y0.size))
     for mask in (times >= t0, times < t0):
@@ -182,7 +198,7 @@ def _solve(fun, t0: float, y0: np.ndarray, times: np.ndarray, rtol: float, atol:
             out[mask] = y0
             continue
         sol = solve_ivp(fun, span, y0, method="DOP853", t_eval=ts[order], rtol=rtol,
-                        atol=atol)
+                        atol=atol, first_step=min(abs(span[1] - t0), first_step))
         if not sol.success:
             raise RuntimeError(f"orbit integration failed: {sol.message}")
         res = np.empty((ts.size, y0.size))
@@ -240,8 +256,8 @@ def propagate_stm(model: ForceModel, t0: float, x0: np.ndarray, times_s: np.ndar
         r, v = s[:, :3], s[:, 3:]
         F = np.zeros((B, 6, 6))
         F[:, :3, 3:] = np.eye(3)
-        F[:, 3:, :] = model.jacobian(t, r, v)
-        ds = np.concatenate([v, model.accel(t, r, v)], 1)
+        acc, F[:, 3:, :] = model.accel_and_jacobian(t, r, v)
+        ds = np.concatenate([v, acc], 1)
         return np.concatenate([ds.ravel(), (F @ Phi).ravel()])
 
     y0 = np.concatenate([x0.ravel(), np.tile(np.eye(6), (B, 1, 1)).ravel()])
