@@ -14,8 +14,7 @@ import numpy as np
 from spacemarl.game.orbit import ForceModel, propagate_stm
 from spacemarl.game.radar import Radar
 
-__all__ = ["EKF", "TrackingResult", "simulate_tracking", "measurement_schedule", "default_q",
-           "leo_truth_state"]
+__all__ = ["EKF", "TrackingResult", "simulate_tracking", "default_q", "leo_truth_state"]
 
 
 def default_q(sigma_acc_kms2: float = 1e-9) -> np.ndarray:
@@ -98,15 +97,6 @@ def leo_truth_state() -> np.ndarray:
 
     r, v = coe_to_rv(7200.0, 0.001, np.radians(60.0), np.radians(250.0), 0.0, 0.0)
     return np.concatenate([r, v])
-
-
-def measurement_schedule(x0: np.ndarray, duration_s: float, model: ForceModel, radar: Radar,
-                         dt_meas: float = 30.0) -> np.ndarray:
-    """Times on a ``dt_meas`` grid in (0, duration] at which the nominal trajectory from
-    ``x0`` is above the radar's elevation mask."""
-    grid = np.arange(dt_meas, duration_s + 1e-9, dt_meas)
-    xs = propagate_stm(model, 0.0, x0[None], grid, rtol=1e-9, atol=1e-9, stm=False)[0][:, 0]
-    return grid[radar.visible(grid, xs)]
 
 
 def simulate_tracking(x_truth0: np.ndarray, P0: np.ndarray, duration_s: float,

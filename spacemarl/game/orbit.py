@@ -13,10 +13,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from spacemarl.game.atmosphere import density_and_scale_height, geodetic_altitude
-from spacemarl.game.constants import MU_EARTH, OMEGA_EARTH
+from spacemarl.game.constants import MU_EARTH, OMEGA_EARTH, R_EARTH
 from spacemarl.game.gravity import (accel_harmonics, accel_j2, accel_two_body, j2_from_egm96,
                                     load_egm96)
-from spacemarl.game.constants import R_EARTH
 
 __all__ = ["ForceModel", "propagate", "propagate_stm", "rv_to_coe", "coe_to_rv",
            "check_times", "earth_rotation"]
@@ -58,7 +57,7 @@ class ForceModel:
     area: float = 0.5
     cd: float = 2.0
     theta0: float = 0.0
-    _CS: tuple | None = field(default=None, repr=False)
+    _CS: tuple | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         g = self.gravity

@@ -141,3 +141,38 @@ def test_cli_prints_pc(tmp_path):
     res = subprocess.run([sys.executable, "-m", "spacemarl.game.pc", str(bad)],
                          capture_output=True, text=True)
     assert res.returncode == 1 and "bad.cdm:2" in res.stderr
+
+
+def _quad_pc(xm, zm, sx, sz, R):
+    """Independent 1-D adaptive quadrature (principal axes, exact inner erf)."""
+    from scipy.special import erf
+
+    def f(x):
+        h = np.sqrt(max(R * R - x * x, 0.0))
+        return (np.exp(-0.5 * ((x - xm) / sx) ** 2) / (np.sqrt(2 * np.pi) * sx)
+                * 0.5 * (erf((zm + h) / (np.sqrt(2) * sz)) - erf((zm - h) / (np.sqrt(2) * sz))))
+
+    lo, hi = max(-R, xm - 12 * sx), min(R, xm + 12 * sx)
+    if lo >= hi:
+        return 0.0
+    pts = [xm] if lo < xm < hi else None
+    return integrate.quad(f, lo, hi, epsabs=0, epsrel=1e-12, limit=500, points=pts)[0]
+
+
+def test_random_geometries_from_tiny_to_huge_covariance():
+    rng = np.random.default_rng(7)
+    miss, cov, ref = [], [], []
+    while len(ref) < 60:
+        sx = 10 ** rng.uniform(-2, 1.5)
+        sz = sx * 10 ** rng.uniform(0, 3)
+        xm, zm = np.abs(rng.normal(size=2)) * 10 ** rng.uniform(-2, 0.7, 2)
+        r = _quad_pc(xm, zm, sx, sz, 1.0)
+        if r < 1e-10:
+            continue
+        th = rng.uniform(0, np.pi)  # rotate the principal frame to a random orientation
+        Rm = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        miss.append(Rm @ [xm, zm])
+        cov.append(Rm @ np.diag([sx**2, sz**2]) @ Rm.T)
+        ref.append(r)
+    out = pc_foster_encounter(np.array(miss), np.array(cov), 1.0)
+    np.testing.assert_allclose(out, ref, rtol=1e-6)
