@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
+from spacemarl.envs.scenarios import SCENARIOS, check_scenario
 from spacemarl.errors import ConfigError, check_choice, check_range
 
 DYNAMICS = ("ground", "cw", "cw_j2")
@@ -41,6 +42,8 @@ class EnvConfig:
     length_unit_km: float = 1.0
     time_unit_s: float = 300.0
     episode_length: int = 0  # 0: the task default (rendezvous 25, formations 30)
+    # Reset distribution: random (SPEC 1) or a hand-designed set (spacemarl/envs/scenarios.py).
+    scenario: str = "random"
     agent_spawn_km: float = 1.0  # agents U(-a, a)^2
     target_spawn_km: float = 0.8  # goals, landmarks and obstacles U(-a, a)^2
     goal_separation_km: float = 0.3
@@ -86,6 +89,8 @@ class EnvConfig:
         check_choice(p + "reward_variant", self.reward_variant, REWARD_VARIANTS)
         check_choice(p + "reward_sharing", self.reward_sharing, REWARD_SHARING)
         check_choice(p + "physics", self.physics, PHYSICS)
+        check_choice(p + "scenario", self.scenario, SCENARIOS)
+        check_scenario(self.scenario, self.n_agents, self.task)
         for key in ("n_agents", "num_envs"):
             check_range(p + key, getattr(self, key), 1)
         check_range(p + "n_obstacles", self.n_obstacles, 0)

@@ -17,6 +17,7 @@ from spacemarl.envs import metrics as M
 from spacemarl.envs.config import EnvConfig
 from spacemarl.envs.dynamics import LinearStep, ground_step, orbit_step
 from spacemarl.envs.sampling import check_packable, sample_separated
+from spacemarl.envs.scenarios import crossing_points
 from spacemarl.envs.tasks import TaskTargets
 from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
 
@@ -232,16 +233,31 @@ class SatelliteEnv(EnvBase):
         """Fresh [m, E, 4] states with SPEC 1 separations; agents at rest."""
         cfg, L, dt, dev = self.cfg, self.units.length_km, self.dtype, self.device
         n, g = self.n_agents, self.n_landmarks
+        if cfg.scenario == "crossing":
+            return self._with_passive_velocity(self._sample_crossing(m))
         targets = sample_separated(m, g + self.n_obstacles, cfg.target_spawn_km / L, self._target_sep,
                                    self._rng, dt, dev)
         obstacles = targets[:, g:]
         agents = sample_separated(m, n, cfg.agent_spawn_km / L, self._agent_sep, self._rng, dt, dev,
                                   fixed=obstacles, fixed_separation=cfg.agent_separation_km / L)
-        pos = torch.cat([agents, targets], 1)
+        return self._with_passive_velocity(torch.cat([agents, targets], 1))
+
+    def _with_passive_velocity(self, pos: torch.Tensor) -> torch.Tensor:
+        """[m, E, 2] positions -> [m, E, 4] states: agents at rest, passive entities on drift-free orbits."""
         vel = torch.zeros_like(pos)
         if self._passive is not None:  # drift-free relative orbits: x' = 0, y' = -2 n c x
             vel[:, self._passive, 1] = -2.0 * self.mean_motion * self.c_j2 * pos[:, self._passive, 0]
         return torch.cat([pos, vel], -1)
+
+    def _sample_crossing(self, m: int) -> torch.Tensor:
+        """[m, E, 2] positions of the two-satellite crossing scenario (spacemarl/envs/scenarios.py)."""
+        cfg, L, dt, dev = self.cfg, self.units.length_km, self.dtype, self.device
+        starts, goals = crossing_points(m, self._rng, dt, dev, L)
+        k = self.n_obstacles
+        obstacles = sample_separated(m, k, cfg.target_spawn_km / L, torch.zeros(k, k, dtype=dt), self._rng, dt, dev,
+                                     fixed=torch.cat([starts, goals], 1),
+                                     fixed_separation=cfg.agent_separation_km / L)
+        return torch.cat([starts, goals, obstacles], 1)
 
     def _contact_accel_t(self) -> torch.Tensor:
         """MPE soft contact force on each agent from agents and obstacles, [N, 2, B] (mass 1)."""
