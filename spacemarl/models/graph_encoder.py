@@ -73,6 +73,7 @@ class GraphEncoder(nn.Module):
         if node_type.shape[-2:] != (n, e) or edge_mask.shape[-2:] != (n, e) or edge_dist.shape[-2:] != (n, e):
             raise ValueError(f"node_type/edge_mask/edge_dist must end in (N, E)=({n}, {e}); got "
                              f"{tuple(node_type.shape)}, {tuple(edge_mask.shape)}, {tuple(edge_dist.shape)}")
+        edge_mask = edge_mask.to(torch.bool)
         if self.backend == "pyg":
             out = self._forward_pyg(node_features, node_type, edge_mask, edge_dist)
         else:
