@@ -108,6 +108,7 @@ class MAPPOTrainer:
                 t0 = time.perf_counter()
                 row = self._iterate()
                 self.elapsed += time.perf_counter() - t0
+                row["time_s"] = self.elapsed
                 row["fps"] = self.frames_per_iter / (time.perf_counter() - t0)
                 final = self.iteration == self.iterations
                 if self.iteration % cfg.budget.eval_every == 0 or final:
@@ -139,7 +140,7 @@ class MAPPOTrainer:
         self.frames += self.frames_per_iter
         done = data.get("done")
         ep = data.get("episode_metrics")[done].double().mean(0)
-        row = {"iteration": self.iteration, "frames": self.frames, "time_s": self.elapsed}
+        row = {"iteration": self.iteration, "frames": self.frames}
         row.update({f"train/{k}": float(ep[i]) for i, k in enumerate(METRIC_NAMES)})
         row.update({f"loss/{k}": v for k, v in stats.items()})
         return row

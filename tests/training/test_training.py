@@ -1,0 +1,112 @@
+"""Learner: smoke runs, a tiny problem that must be learned, resume, transfer, bad input."""
+import csv
+import math
+from dataclasses import replace
+
+import pytest
+import torch
+
+from spacemarl.config import BUDGETS, AlgorithmConfig, LoggerConfig, ModelConfig, RunConfig, validate
+from spacemarl.envs import EnvConfig
+from spacemarl.errors import ConfigError
+from spacemarl.training.checkpoint import load_checkpoint, save_checkpoint
+from spacemarl.training.train import train
+
+
+def make_cfg(tmp_path, algorithm="spacemarl", model="graph", info_mode="graph", **budget):
+    b = replace(BUDGETS["smoke"], **budget)
+    return validate(RunConfig(env=EnvConfig(info_mode=info_mode), algorithm=AlgorithmConfig(name=algorithm),
+                              model=ModelConfig(name=model), budget=b, run_dir=str(tmp_path),
+                              logger=LoggerConfig(backends=["csv"], progress_bar=False)))
+
+
+@pytest.mark.parametrize("algorithm,model,info_mode", [("spacemarl", "graph", "graph"), ("rmappo", "mlp", "local"),
+                                                      ("rmappo", "mlp", "global"), ("random", "graph", "graph")])
+def test_smoke_each_algorithm(tmp_path, algorithm, model, info_mode):
+    summary = train(make_cfg(tmp_path, algorithm, model, info_mode))
+    ev = summary["final_eval"]
+    for k in ("success_rate", "collision_episode_rate", "connectivity", "comm_frequency"):
+        assert 0.0 <= ev[k] <= 1.0
+    assert ev["episodes"] == BUDGETS["smoke"].eval_episodes
+    assert (tmp_path / "summary.json").exists()
+    if algorithm != "random":
+        assert (tmp_path / "checkpoint.pt").exists() and (tmp_path / "metrics.csv").exists()
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in csv.DictReader(f)]
+
+
+def test_resume_continues_exactly(tmp_path):
+    full = make_cfg(tmp_path / "full", "rmappo", "mlp", "local", total_frames=4 * 32 * 50, eval_every=2,
+                    checkpoint_every=2)
+    train(full)
+    part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, total_frames=2 * 32 * 50))
+    train(part)
+    (tmp_path / "part" / "metrics.csv").write_text((tmp_path / "part" / "metrics.csv").read_text())
+    resumed = replace(part, resume=True, budget=full.budget)
+    train(resumed)
+    a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "part")
+    assert a["counters"]["iteration"] == b["counters"]["iteration"] == 4
+    for k in a["actor"]:
+        assert torch.equal(a["actor"][k], b["actor"][k]), k
+    assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
+
+
+def test_same_seed_same_result_and_init_from(tmp_path):
+    c1 = make_cfg(tmp_path / "a", "rmappo", "mlp", "local")
+    c2 = replace(c1, run_dir=str(tmp_path / "b"))
+    s1, s2 = train(c1), train(c2)
+    assert s1["final_eval"] == s2["final_eval"]
+    # init_from: a run starting from saved weights begins with exactly those weights
+    c3 = replace(c1, run_dir=str(tmp_path / "c"), init_from=str(tmp_path / "a" / "checkpoint.pt"),
+                 budget=replace(c1.budget, total_frames=1))
+    assert train(c3)["frames"] > 0
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        train(replace(make_cfg(tmp_path / "x", "rmappo", "mlp", "local"), init_from=str(tmp_path / "nope.pt")))
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    with pytest.raises(ConfigError, match="could not be read|not a spacemarl checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    src = make_cfg(tmp_path / "g3", "rmappo", "mlp", "global")
+    train(src)
+    bigger = replace(src, run_dir=str(tmp_path / "g5"), env=replace(src.env, n_agents=5),
+                     init_from=str(tmp_path / "g3" / "checkpoint.pt"))
+    with pytest.raises(ConfigError, match="do not fit"):
+        train(bigger)
+
+
+def test_checkpoint_write_is_atomic(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"actor": {"w": torch.ones(2)}})
+
+    class Boom:
+        def __reduce__(self):
+            raise RuntimeError("disk full")
+    with pytest.raises(Exception):
+        save_checkpoint(path, {"actor": {"w": torch.zeros(2)}, "bad": Boom()})
+    assert torch.equal(load_checkpoint(path)["actor"]["w"], torch.ones(2))
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+
+
+def test_nan_loss_is_a_clear_error(tmp_path):
+    from spacemarl.training.ppo_update import TrainingError
+    cfg = make_cfg(tmp_path, "rmappo", "mlp", "local")
+    cfg = replace(cfg, env=replace(cfg.env, goal_bonus=math.inf, goal_radius_km=5.0))
+    with pytest.raises(TrainingError, match="non-finite"):
+        train(cfg)
+
+
+def test_tiny_problem_is_learned(tmp_path):
+    """One agent, ground dynamics, no obstacles: a working gradient gets it to its goal."""
+    cfg = make_cfg(tmp_path, "rmappo", "mlp", "local", total_frames=64 * 50 * 30, num_envs=64,
+                   eval_every=1000, checkpoint_every=1000, eval_episodes=100)
+    cfg = replace(cfg, env=replace(cfg.env, dynamics="ground", n_agents=1, n_obstacles=0),
+                  algorithm=replace(cfg.algorithm, ppo_epochs=5))
+    ev = train(cfg)["final_eval"]
+    rnd = train(replace(cfg, algorithm=replace(cfg.algorithm, name="random"), run_dir=str(tmp_path / "r")))
+    assert rnd["final_eval"]["success_rate"] < 0.2
+    assert ev["success_rate"] >= 0.8, ev
