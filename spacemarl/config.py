@@ -66,6 +66,7 @@ class BudgetConfig:
     eval_every: int = 25  # iterations between evaluations
     checkpoint_every: int = 25  # iterations between checkpoints
     transfer_frames: int = 0  # ground pre-training before the space run (+experiment=transfer)
+    seeds: int = 1  # seeds per cell of a table multirun (conf/experiment/table*.yaml), unless `seeds` is set
 
 
 @dataclass
@@ -93,6 +94,13 @@ class RunConfig:
     init_from: str = ""  # checkpoint whose actor and critic weights start this run
     pretrain_dynamics: str = ""  # e.g. "ground": first train budget.transfer_frames there, then transfer
     run_dir: str = "."
+    # Table multiruns (conf/experiment/table*.yaml): seeds per cell (0: budget.seeds).
+    seeds: int = 0
+    # After training, also evaluate the policy with these team sizes (summary.json "eval_n_agents").
+    eval_n_agents: list[int] = field(default_factory=list)
+    # After training, also write per-agent / per-class metrics (summary.json "detail") and one row per
+    # evaluation episode (eval_episodes.json).
+    eval_detail: bool = False
 
 
 def validate(cfg: RunConfig) -> RunConfig:
@@ -124,6 +132,13 @@ def validate(cfg: RunConfig) -> RunConfig:
                           "valid with model=mlp: local, global")
     if a.name == "rmappo" and cfg.model.name == "mlp" and cfg.env.info_mode == "graph":
         raise ConfigError("algorithm=rmappo model=mlp needs info_mode=local or info_mode=global, got graph")
+    check_range("seeds", cfg.seeds, 0)
+    for m in cfg.eval_n_agents:
+        check_range("eval_n_agents[]", m, 1)
+    if cfg.eval_n_agents and cfg.model.name == "mlp" and cfg.env.info_mode == "global" \
+            and any(m != cfg.env.n_agents for m in cfg.eval_n_agents):
+        raise ConfigError(f"eval_n_agents={list(cfg.eval_n_agents)} needs a policy that takes any team size "
+                          "(model=graph or info_mode=local); info_mode=global observations grow with n_agents")
     if a.rollout_length % a.chunk_length and cfg.model.recurrent:
         raise ConfigError(f"algorithm.rollout_length={a.rollout_length} must be a multiple of "
                           f"algorithm.chunk_length={a.chunk_length}")
@@ -132,11 +147,52 @@ def validate(cfg: RunConfig) -> RunConfig:
 
 BUDGETS = {
     "smoke": BudgetConfig(name="smoke", total_frames=3_200, num_envs=32, eval_episodes=8, eval_every=2,
-                          checkpoint_every=2, transfer_frames=1_600),
-    "quick": BudgetConfig(name="quick"),
+                          checkpoint_every=2, transfer_frames=1_600, seeds=1),
+    # transfer_frames: a tenth of the space run, as at budget=thesis (200,000 of 2,000,000)
+    "quick": BudgetConfig(name="quick", transfer_frames=40_000, seeds=2),
     "thesis": BudgetConfig(name="thesis", total_frames=2_000_000, num_envs=128, eval_episodes=100,
-                           eval_every=50, checkpoint_every=50, transfer_frames=200_000),
+                           eval_every=50, checkpoint_every=50, transfer_frames=200_000, seeds=5),
 }
+
+# Learner variants of the thesis's comparisons (Table 3.1, Figure 3.3, Table 3.4): `method=<name>`
+# sets the algorithm, the model, the information mode and the ground pre-training together.
+METHODS = {
+    "spacemarl": {"algorithm": "spacemarl", "model": "graph", "info_mode": "graph", "pretrain_dynamics": ""},
+    "spacemarl_transfer": {"algorithm": "spacemarl", "model": "graph", "info_mode": "graph",
+                           "pretrain_dynamics": "ground"},
+    "rmappo_global": {"algorithm": "rmappo", "model": "mlp", "info_mode": "global", "pretrain_dynamics": ""},
+    "rmappo_local": {"algorithm": "rmappo", "model": "mlp", "info_mode": "local", "pretrain_dynamics": ""},
+    "random": {"algorithm": "random", "model": "graph", "info_mode": "graph", "pretrain_dynamics": ""},
+}
+# The teams of thesis Table 3.4 (task, agents, obstacles): `setup=<name>`.
+SETUPS = {
+    "rendezvous": {"task": "rendezvous", "n_agents": 3, "n_obstacles": 3},
+    "cluster": {"task": "cluster", "n_agents": 4, "n_obstacles": 1},
+    "trailing": {"task": "trailing", "n_agents": 3, "n_obstacles": 2},
+}
+
+
+def _seed_list(seeds, budget_seeds) -> str:
+    """``${spacemarl_seeds:${seeds},${budget.seeds}}`` -> "0,1,...": the seed sweep of a table multirun."""
+    n = int(seeds) or int(budget_seeds)
+    if n < 1:
+        raise ConfigError(f"seeds={seeds} (budget.seeds={budget_seeds}); valid: an integer >= 1")
+    return ",".join(str(i) for i in range(n))
+
+
+def _cores() -> int:
+    """CPU cores this process may use (affinity / cgroup aware where the OS says so)."""
+    import os
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return os.cpu_count() or 1
+
+
+def register_resolvers() -> None:
+    from omegaconf import OmegaConf
+    OmegaConf.register_new_resolver("spacemarl_seeds", _seed_list, replace=True)
+    OmegaConf.register_new_resolver("spacemarl_cores", _cores, replace=True)
 
 
 def register_configs() -> None:
@@ -159,3 +215,10 @@ def register_configs() -> None:
         cs.store(group="logger", name=lg, node=LoggerConfig(backends=[lg]))
     cs.store(group="logger", name="all", node=LoggerConfig(backends=list(LOGGERS)))
     cs.store(group="logger", name="none", node=LoggerConfig(backends=[]))
+    for name, m in METHODS.items():
+        cs.store(group="method", name=name, package="_global_",
+                 node={"algorithm": {"name": m["algorithm"]}, "model": {"name": m["model"]},
+                       "env": {"info_mode": m["info_mode"]}, "pretrain_dynamics": m["pretrain_dynamics"]})
+    for name, su in SETUPS.items():
+        cs.store(group="setup", name=name, package="_global_", node={"env": dict(su)})
+    register_resolvers()

@@ -42,7 +42,15 @@ def run(cfg: DictConfig) -> dict:
         return dispatch(obj)
     except ConfigError as e:
         print(f"spacemarl: configuration error: {e}", file=sys.stderr)
+        if _in_multirun():  # a failed cell of a sweep, recorded by its callback; the other cells go on
+            raise
         sys.exit(2)
+
+
+def _in_multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")

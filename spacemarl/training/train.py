@@ -40,8 +40,29 @@ def train(cfg: RunConfig) -> dict:
                "algorithm": cfg.algorithm.name, "experiment": cfg.experiment, "seed": cfg.seed}
     if cfg.algorithm.name != "random":
         summary.update(pre)
+    if cfg.eval_n_agents or cfg.eval_detail:
+        summary.update(_extra_evaluations(cfg, run_dir))
     atomic_write_json(run_dir / "summary.json", summary)
     print(format_table(final, title=f"{cfg.algorithm.name} on {cfg.env.dynamics}/{cfg.env.task}, "
                                     f"N={cfg.env.n_agents}, M={cfg.env.n_obstacles}"))
     print(f"summary: {run_dir / 'summary.json'}")
     return summary
+
+
+def _extra_evaluations(cfg: RunConfig, run_dir: Path) -> dict:
+    """The trained policy at other team sizes (``eval_n_agents``) and per-agent detail (``eval_detail``)."""
+    from spacemarl.training.extra_eval import evaluate_detailed, policy_from_run, team_config
+    out: dict = {}
+    b = cfg.budget
+    if cfg.eval_n_agents:
+        out["eval_n_agents"] = {}
+        for m in cfg.eval_n_agents:
+            policy = policy_from_run(run_dir, cfg.algorithm.name, m, cfg.seed)
+            out["eval_n_agents"][str(m)] = evaluate(policy, team_config(cfg.env, m), b.eval_episodes, cfg.eval_seed,
+                                                    cfg.device)
+    if cfg.eval_detail:
+        policy = policy_from_run(run_dir, cfg.algorithm.name, cfg.env.n_agents, cfg.seed)
+        detail, rows = evaluate_detailed(policy, cfg.env, b.eval_episodes, cfg.eval_seed, cfg.device)
+        atomic_write_json(run_dir / "eval_episodes.json", rows)
+        out["detail"] = detail
+    return out
