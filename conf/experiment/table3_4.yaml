@@ -1,0 +1,17 @@
+# @package _global_
+# Thesis Table 3.4: rendezvous (3 agents, 3 obstacles), cluster formation (4, 1) and trailing
+# formation (3, 2) on cw, each learned by Global RMAPPO, Local RMAPPO and SpaceMARL.
+# `setup` and `method` are config groups (spacemarl/config.py: SETUPS, METHODS).
+#   python -m spacemarl.run +experiment=table3_4 budget=quick
+defaults:
+  - table3_base
+  - /setup: rendezvous
+  - /method: spacemarl
+
+experiment: table3_4
+
+hydra:
+  sweeper:
+    params:
+      setup: rendezvous,cluster,trailing
+      method: rmappo_global,rmappo_local,spacemarl

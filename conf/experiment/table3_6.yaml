@@ -1,0 +1,19 @@
+# @package _global_
+# Thesis Table 3.6: SpaceMARL on cw rendezvous (3 agents, 3 obstacles) with observation noise
+# sigma (in L = km) on the own state of one of the 3 satellites (agent 0), one model per sigma.
+# eval_detail: per-agent control-action counts (the thesis's "ΔV per agent" row counts actions).
+#   python -m spacemarl.run +experiment=table3_6 budget=quick
+defaults:
+  - table3_base
+  - /method: spacemarl
+
+experiment: table3_6
+env:
+  n_agents: 3
+  n_obstacles: 3
+eval_detail: true
+
+hydra:
+  sweeper:
+    params:
+      env.noise_sigma: "[0.1],[0.2],[0.3],[0.4],[0.5],[0.6],[0.7],[0.8],[0.9],[1.0]"

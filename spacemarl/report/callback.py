@@ -1,0 +1,90 @@
+"""Hydra callback of the table multiruns (``hydra.callbacks.report`` in conf/experiment/table3_base.yaml).
+
+* ``on_multirun_start``: add every job of this sweep to ``sweep_manifest.json`` in the sweep
+  directory (a union over the sweep and later reruns into it), so that cells that never started
+  are reported as missing rather than dropped.
+* ``on_job_start`` / ``on_job_end`` (in the worker): ``status.json`` in the job directory; when the
+  job raised, its traceback in ``error.txt``. With ``keep_going`` (default) the failure is then
+  recorded as the job's result instead of being re-raised, so that the other cells and the report
+  still run; the multirun exits with status 1 at the end when any cell failed.
+* ``on_multirun_end``: write the report (:func:`spacemarl.report.write_report`).
+"""
+from __future__ import annotations
+
+import logging
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from hydra.core.utils import JobReturn, JobStatus
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+from spacemarl.report.collect import ERROR_FILE, MANIFEST, STATUS_FILE, read_manifest
+from spacemarl.utils.io import atomic_write_json, atomic_write_text
+
+log = logging.getLogger(__name__)
+
+
+def sweep_jobs(config: DictConfig) -> list[list[str]]:
+    """The override lists of the jobs this multirun launches (as the basic sweeper expands them)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    params = OmegaConf.to_container(config.hydra.sweeper.get("params") or {}, resolve=True)
+    args = [f"{k}={v}" for k, v in params.items()] + list(config.hydra.overrides.task)
+    batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
+    return [list(job) for batch in batches for job in batch]
+
+
+class ReportCallback(Callback):
+    def __init__(self, keep_going: bool = True, report: bool = True, **_: Any) -> None:
+        self.keep_going = keep_going
+        self.report = report
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        try:
+            jobs = sweep_jobs(config)
+        except Exception as e:  # noqa: BLE001 - a sweeper this code does not know: report found cells only
+            log.warning("could not list the sweep's jobs (%s); the report will show the cells it finds", e)
+            return
+        man = read_manifest(sweep_dir)
+        known = [list(j) for j in man.get("jobs", [])]
+        keyset = {tuple(sorted(j)) for j in known}
+        known += [j for j in jobs if tuple(sorted(j)) not in keyset]
+        atomic_write_json(sweep_dir / MANIFEST, {"experiment": str(config.get("experiment", "")), "jobs": known})
+
+    def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
+        out = Path(str(config.hydra.runtime.output_dir))
+        (out / ERROR_FILE).unlink(missing_ok=True)
+        atomic_write_json(out / STATUS_FILE, {"status": "running", "start": time.time()})
+
+    def on_job_end(self, config: DictConfig, job_return: JobReturn, **kwargs: Any) -> None:
+        out = Path(str(config.hydra.runtime.output_dir))
+        if job_return.status == JobStatus.FAILED:
+            err = job_return._return_value
+            text = "".join(traceback.format_exception(type(err), err, err.__traceback__)) \
+                if isinstance(err, BaseException) else repr(err)
+            atomic_write_text(out / ERROR_FILE, text)
+            atomic_write_json(out / STATUS_FILE, {"status": "failed", "end": time.time(), "error": repr(err)})
+            log.error("cell %s failed: %r (see %s)", out.name, err, out / ERROR_FILE)
+            if self.keep_going:
+                job_return.status = JobStatus.COMPLETED
+                job_return._return_value = {"failed": True, "error": repr(err)}
+        else:
+            atomic_write_json(out / STATUS_FILE, {"status": "completed", "end": time.time()})
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        if not self.report:
+            return
+        from spacemarl.report import write_report
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        out = write_report(sweep_dir)
+        print(out["markdown"])
+        print(f"report: {out['report']}", file=sys.stderr)
+        if out["failed_jobs"]:
+            print(f"spacemarl: {out['failed_jobs']} of {out['jobs']} cells did not finish; they are marked in "
+                  f"{out['report']} with the commands that rerun them", file=sys.stderr)
+            sys.exit(1)

@@ -1,0 +1,118 @@
+"""Find the cells (jobs) of a sweep directory and their state: ok, failed, incomplete or missing.
+
+A job directory is any folder under the sweep holding ``.hydra/overrides.yaml`` (Hydra writes it
+when the job starts). Its state:
+
+* ``ok``: ``summary.json`` exists and there is no ``error.txt``;
+* ``failed``: ``error.txt`` exists (written by :class:`spacemarl.report.callback.ReportCallback`
+  when the job raised);
+* ``incomplete``: neither (the job was killed, interrupted, or is still running);
+* ``missing``: listed in the sweep manifest (``sweep_manifest.json``, every job the sweep or a
+  later rerun into the same directory asked for) but no directory exists.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+MANIFEST = "sweep_manifest.json"
+ERROR_FILE = "error.txt"
+STATUS_FILE = "status.json"
+SEED_KEY = "seed"
+
+
+def override_map(overrides: list[str]) -> dict[str, str]:
+    """["a=1", "+b=x", "~c"] -> {"a": "1", "b": "x"} (last wins, leading +/++ stripped)."""
+    out: dict[str, str] = {}
+    for o in overrides:
+        if "=" not in o or o.startswith("~"):
+            continue
+        k, v = o.split("=", 1)
+        out[k.lstrip("+")] = v
+    return out
+
+
+@dataclass
+class Job:
+    overrides: list[str]
+    path: Path | None = None
+    status: str = "missing"
+    summary: dict | None = None
+    error: str = ""
+    config: dict = field(default_factory=dict)
+
+    @property
+    def values(self) -> dict[str, str]:
+        return override_map(self.overrides)
+
+    @property
+    def seed(self) -> str:
+        return self.values.get(SEED_KEY, str(self.config.get("seed", 0)))
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def load_json(self, name: str):
+        if self.path is None or not (self.path / name).exists():
+            return None
+        with open(self.path / name) as f:
+            return json.load(f)
+
+
+def _read_job(path: Path) -> Job:
+    with open(path / ".hydra" / "overrides.yaml") as f:
+        overrides = [str(o) for o in (yaml.safe_load(f) or [])]
+    job = Job(overrides=overrides, path=path)
+    cfg_file = path / ".hydra" / "config.yaml"
+    if cfg_file.exists():
+        with open(cfg_file) as f:
+            job.config = yaml.safe_load(f) or {}
+    if (path / ERROR_FILE).exists():
+        job.status = "failed"
+        job.error = (path / ERROR_FILE).read_text().strip()
+    elif (path / "summary.json").exists():
+        try:
+            with open(path / "summary.json") as f:
+                job.summary = json.load(f)
+            job.status = "ok"
+        except (OSError, json.JSONDecodeError) as e:
+            job.status, job.error = "failed", f"summary.json unreadable: {e}"
+    else:
+        job.status = "incomplete"
+        job.error = "no summary.json and no error.txt: the job was interrupted, killed, or is still running"
+    return job
+
+
+def _key(overrides: list[str], ignore: tuple[str, ...]) -> tuple:
+    return tuple(sorted((k, v) for k, v in override_map(overrides).items() if k not in ignore))
+
+
+def read_manifest(sweep_dir: Path) -> dict:
+    p = Path(sweep_dir) / MANIFEST
+    if not p.exists():
+        return {}
+    with open(p) as f:
+        return json.load(f)
+
+
+def collect_jobs(sweep_dir: str | Path, ignore: tuple[str, ...] = ()) -> list[Job]:
+    """Every job of the sweep: those with a directory, plus manifest entries without one (missing).
+
+    ``ignore``: override keys that do not identify a cell (budget, logger, resume, ...), used to
+    match manifest entries to directories.
+    """
+    sweep_dir = Path(sweep_dir)
+    found = [_read_job(p.parent.parent) for p in sorted(sweep_dir.glob("**/.hydra/overrides.yaml"))
+             if p.parent.parent != sweep_dir and "pretrain" not in p.parent.parent.relative_to(sweep_dir).parts]
+    by_key = {_key(j.overrides, ignore): j for j in found}
+    jobs = list(found)
+    for overrides in read_manifest(sweep_dir).get("jobs", []):
+        if _key(overrides, ignore) not in by_key:
+            jobs.append(Job(overrides=list(overrides), status="missing",
+                            error="listed by the sweep but never started (interrupted before it ran)"))
+            by_key[_key(overrides, ignore)] = jobs[-1]
+    return jobs
