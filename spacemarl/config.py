@@ -11,7 +11,7 @@ from hydra.core.config_store import ConfigStore
 from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS, EnvConfig
 from spacemarl.errors import ConfigError, check_choice, check_range
 
-ALGORITHMS = ("random", "spacemarl", "rmappo")
+ALGORITHMS = ("random", "spacemarl", "rmappo")  # built in; more register in spacemarl.algorithms
 MODELS = ("graph", "mlp")
 GRAPH_BACKENDS = ("dense", "pyg")
 LOGGERS = ("csv", "wandb", "tensorboard")
@@ -106,7 +106,8 @@ class RunConfig:
 def validate(cfg: RunConfig) -> RunConfig:
     """Cross-field checks that a single dataclass field cannot express."""
     cfg.env.validate()
-    check_choice("algorithm", cfg.algorithm.name, ALGORITHMS)
+    from spacemarl.algorithms import available
+    check_choice("algorithm", cfg.algorithm.name, ["random", *available()])
     check_choice("model", cfg.model.name, MODELS)
     check_choice("model.graph_backend", cfg.model.graph_backend, GRAPH_BACKENDS)
     for b in cfg.logger.backends:
