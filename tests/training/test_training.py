@@ -113,3 +113,18 @@ def test_tiny_problem_is_learned(tmp_path):
     rnd = train(replace(cfg, algorithm=replace(cfg.algorithm, name="random"), run_dir=str(tmp_path / "r")))
     assert rnd["final_eval"]["success_rate"] < 0.3
     assert ev["success_rate"] >= 0.8, ev
+
+
+def test_evaluate_cli_other_team_size_and_render(tmp_path, capsys):
+    from PIL import Image
+
+    from spacemarl.evaluate import main as evaluate_main
+    train(make_cfg(tmp_path / "run"))
+    gif = tmp_path / "episode.gif"
+    summary = evaluate_main([f"checkpoint={tmp_path / 'run'}", "n_agents=5", "episodes=6", f"render={gif}"])
+    assert summary["episodes"] == 6 and 0.0 <= summary["success_rate"] <= 1.0
+    assert "N=5" in capsys.readouterr().out
+    assert Image.open(gif).n_frames == 26
+    with pytest.raises(SystemExit) as e:
+        evaluate_main([f"checkpoint={tmp_path / 'missing'}"])
+    assert e.value.code == 2
