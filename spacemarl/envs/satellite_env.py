@@ -340,20 +340,21 @@ class SatelliteEnv(EnvBase):
         return r - cfg.collision_penalty * n_coll
 
     def _accumulate(self, action, old_pos_t, at_goal, contact_t, n_coll, reward) -> None:
-        acc, n = self.acc, self.n_agents
-        new_arrival = at_goal & (acc[..., M.REACHED] == 0)
-        acc[..., M.FIRST_ARRIVAL] += torch.where(new_arrival, self.t.unsqueeze(-1).to(self.dtype), 0.0)
-        acc[..., M.REACHED] += new_arrival.to(self.dtype)
-        acc[..., M.COLL_STEPS] += n_coll
-        acc[..., M.COLL_EVENTS] += (contact_t & ~self.prev_contact_t).sum(1).T.to(self.dtype)
+        """Add this step to the per-agent episode accumulators (one fused add over all channels)."""
+        dt, n = self.dtype, self.n_agents
+        arrived = (at_goal & (self.acc[..., M.REACHED] == 0)).to(dt)
+        new_contacts = (contact_t & ~self.prev_contact_t).sum(1).T.to(dt)
         self.prev_contact_t = contact_t
-        acc[..., M.BURNS] += (action > 0).to(self.dtype)
         moved = self.state_t[:n, :2] - old_pos_t
-        acc[..., M.DISTANCE] += (moved[:, 0] * moved[:, 0] + moved[:, 1] * moved[:, 1]).sqrt_().T
-        acc[..., M.REWARD] += reward
+        step_len = (moved[:, 0] * moved[:, 0] + moved[:, 1] * moved[:, 1]).sqrt_().T
         edge_t = self.edge_t if self.cfg.info_mode == "graph" else (self.dist_t > 0) & (self.dist_t < self.rho)
-        acc[..., M.CONNECTED] += edge_t.any(1).T.to(self.dtype)
-        self.comm_edges += (edge_t & self._agent_agent).sum((0, 1)).to(self.dtype)
+        channels = [None] * M.N_CHANNELS
+        channels[M.REACHED], channels[M.FIRST_ARRIVAL] = arrived, arrived * self.t.unsqueeze(-1).to(dt)
+        channels[M.COLL_STEPS], channels[M.COLL_EVENTS] = n_coll, new_contacts
+        channels[M.BURNS], channels[M.DISTANCE] = (action > 0).to(dt), step_len
+        channels[M.REWARD], channels[M.CONNECTED] = reward, edge_t.any(1).T.to(dt)
+        self.acc += torch.stack(channels, -1)
+        self.comm_edges += (edge_t & self._agent_agent).sum((0, 1)).to(dt)
 
     def _record_world0(self, out: dict) -> None:
         if len(self._traj) <= self.steps_per_episode:
