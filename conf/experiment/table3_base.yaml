@@ -23,7 +23,9 @@ hydra:
   job:
     config:
       override_dirname:
-        exclude_keys: [experiment, budget, logger, resume, seeds, threads, device, hydra.launcher.n_jobs]
+        exclude_keys: [experiment, budget, budget.total_frames, budget.transfer_frames, budget.eval_episodes,
+                       budget.num_envs, budget.eval_every, budget.checkpoint_every, budget.seeds, logger,
+                       logger.backends, logger.progress_bar, resume, seeds, threads, device, hydra.launcher.n_jobs]
   callbacks:
     report:
       _target_: spacemarl.report.callback.ReportCallback

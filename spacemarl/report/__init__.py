@@ -18,12 +18,10 @@ from pathlib import Path
 
 import yaml
 
-from spacemarl.report.collect import Job, collect_jobs, override_map, read_manifest
+from spacemarl.report.collect import NON_CELL_KEYS, Job, collect_jobs, override_map, read_manifest
 from spacemarl.report.tables import TABLES, Entry, Table
 from spacemarl.utils.io import atomic_write, atomic_write_text
 
-# override keys that do not identify a cell
-NON_CELL_KEYS = ("experiment", "budget", "logger", "resume", "seeds", "threads", "device", "eval_episodes")
 
 
 THESIS_VALUES = Path(__file__).resolve().parent.parent / "data" / "thesis_values_ch3.json"

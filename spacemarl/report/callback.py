@@ -22,7 +22,7 @@ from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from spacemarl.report.collect import ERROR_FILE, MANIFEST, STATUS_FILE, read_manifest
+from spacemarl.report.collect import ERROR_FILE, MANIFEST, STATUS_FILE, cell_key, read_manifest
 from spacemarl.utils.io import atomic_write_json, atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -52,8 +52,8 @@ class ReportCallback(Callback):
             return
         man = read_manifest(sweep_dir)
         known = [list(j) for j in man.get("jobs", [])]
-        keyset = {tuple(sorted(j)) for j in known}
-        known += [j for j in jobs if tuple(sorted(j)) not in keyset]
+        keyset = {cell_key(j) for j in known}
+        known += [j for j in jobs if cell_key(j) not in keyset]
         atomic_write_json(sweep_dir / MANIFEST, {"experiment": str(config.get("experiment", "")), "jobs": known})
 
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
@@ -70,7 +70,7 @@ class ReportCallback(Callback):
             atomic_write_text(out / ERROR_FILE, text)
             atomic_write_json(out / STATUS_FILE, {"status": "failed", "end": time.time(), "error": repr(err)})
             log.error("cell %s failed: %r (see %s)", out.name, err, out / ERROR_FILE)
-            if self.keep_going:
+            if self.keep_going and str(config.hydra.get("mode")) == "RunMode.MULTIRUN":
                 job_return.status = JobStatus.COMPLETED
                 job_return._return_value = {"failed": True, "error": repr(err)}
         else:

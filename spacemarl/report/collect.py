@@ -22,6 +22,8 @@ MANIFEST = "sweep_manifest.json"
 ERROR_FILE = "error.txt"
 STATUS_FILE = "status.json"
 SEED_KEY = "seed"
+# override keys (and their sub-keys) that do not identify a cell
+NON_CELL_KEYS = ("experiment", "budget", "logger", "resume", "seeds", "threads", "device", "eval_episodes")
 
 
 def override_map(overrides: list[str]) -> dict[str, str]:
@@ -87,8 +89,12 @@ def _read_job(path: Path) -> Job:
     return job
 
 
-def _key(overrides: list[str], ignore: tuple[str, ...]) -> tuple:
-    return tuple(sorted((k, v) for k, v in override_map(overrides).items() if k not in ignore))
+def cell_key(overrides: list[str], ignore: tuple[str, ...] = NON_CELL_KEYS) -> tuple:
+    """The overrides that identify a cell: without ``ignore`` keys, their sub-keys and hydra.*."""
+    def kept(k: str) -> bool:
+        head = k.split(".", 1)[0]
+        return k not in ignore and head not in ignore and head != "hydra"
+    return tuple(sorted((k, v) for k, v in override_map(overrides).items() if kept(k)))
 
 
 def read_manifest(sweep_dir: Path) -> dict:
@@ -99,7 +105,7 @@ def read_manifest(sweep_dir: Path) -> dict:
         return json.load(f)
 
 
-def collect_jobs(sweep_dir: str | Path, ignore: tuple[str, ...] = ()) -> list[Job]:
+def collect_jobs(sweep_dir: str | Path, ignore: tuple[str, ...] = NON_CELL_KEYS) -> list[Job]:
     """Every job of the sweep: those with a directory, plus manifest entries without one (missing).
 
     ``ignore``: override keys that do not identify a cell (budget, logger, resume, ...), used to
@@ -108,11 +114,11 @@ def collect_jobs(sweep_dir: str | Path, ignore: tuple[str, ...] = ()) -> list[Jo
     sweep_dir = Path(sweep_dir)
     found = [_read_job(p.parent.parent) for p in sorted(sweep_dir.glob("**/.hydra/overrides.yaml"))
              if p.parent.parent != sweep_dir and "pretrain" not in p.parent.parent.relative_to(sweep_dir).parts]
-    by_key = {_key(j.overrides, ignore): j for j in found}
+    by_key = {cell_key(j.overrides, ignore): j for j in found}
     jobs = list(found)
     for overrides in read_manifest(sweep_dir).get("jobs", []):
-        if _key(overrides, ignore) not in by_key:
+        if cell_key(overrides, ignore) not in by_key:
             jobs.append(Job(overrides=list(overrides), status="missing",
                             error="listed by the sweep but never started (interrupted before it ran)"))
-            by_key[_key(overrides, ignore)] = jobs[-1]
+            by_key[cell_key(overrides, ignore)] = jobs[-1]
     return jobs

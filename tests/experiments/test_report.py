@@ -1,0 +1,131 @@
+"""Report unit tests on hand-built sweep directories: failed, incomplete and missing cells are
+shown as failed, a rerun cell appears, thesis values cover every printed cell, eqs 3.11-3.12."""
+import csv
+import json
+import math
+
+import pytest
+import yaml
+
+from spacemarl.report import TABLES, parse_printed, thesis_values, write_report
+from spacemarl.report.__main__ import main as report_main
+from spacemarl.report.tables import improvement_per_scenario
+
+
+def make_job(sweep, overrides, summary=None, error=None, experiment="table3_3"):
+    name = ",".join(sorted(o for o in overrides if not o.startswith(("+experiment", "budget"))))
+    d = sweep / name
+    (d / ".hydra").mkdir(parents=True)
+    (d / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(list(overrides)))
+    (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"experiment": experiment, "seed": 0}))
+    if summary is not None:
+        (d / "summary.json").write_text(json.dumps(summary))
+    if error is not None:
+        (d / "error.txt").write_text(error)
+    return d
+
+
+def fe(reward, success=0.5):
+    return {"final_eval": {"reward": reward, "reward_std": 1.0, "success_rate": success,
+                           "delta_v_per_agent_mps": 0.2, "episodes": 8}, "frames": 10, "wall_time_s": 1.0}
+
+
+def rows(sweep):
+    with open(sweep / "report.csv", newline="") as f:
+        return {(r["row"], r["column"]): r for r in csv.DictReader(f)}
+
+
+def test_failed_incomplete_missing_are_failed_and_a_rerun_appears(tmp_path):
+    sweep = tmp_path / "sweep"
+    base = ["+experiment=table3_3", "budget=smoke"]
+    make_job(sweep, base + ["env.inclination_deg=0", "seed=0"], fe(10.0))
+    make_job(sweep, base + ["env.inclination_deg=0", "seed=1"], fe(20.0))
+    make_job(sweep, base + ["env.inclination_deg=28", "seed=0"], fe(5.0))
+    make_job(sweep, base + ["env.inclination_deg=28", "seed=1"], error="Traceback ...\nRuntimeError: boom")
+    crashed = make_job(sweep, base + ["env.inclination_deg=45", "seed=0"])  # no summary, no error: killed
+    jobs = [base + [f"env.inclination_deg={i}", f"seed={s}"] for i in (0, 28, 45, 54) for s in (0, 1)]
+    (sweep / "sweep_manifest.json").write_text(json.dumps({"experiment": "table3_3", "jobs": jobs}))
+
+    out = write_report(sweep)
+    assert out["table"] == "table3_3" and out["failed_jobs"] == 5  # 28/1 failed, 45/0 incomplete, 45/1 54/0 54/1 missing
+    r = rows(sweep)
+    ok = r[("Average reward", "0°")]
+    assert ok["status"] == "ok" and float(ok["ours_mean"]) == 15.0
+    assert math.isclose(float(ok["ours_std"]), math.sqrt(50.0)) and ok["thesis"] == "170.10"
+    assert r[("Average reward", "28°")]["status"] == "partial"  # one seed ok, one failed
+    assert "boom" not in r[("Average reward", "28°")]["problems"] and "failed" in r[("Average reward", "28°")]["problems"]
+    assert r[("Average reward", "45°")]["status"] == "failed"  # incomplete + missing
+    assert r[("Average reward", "54°")]["status"] == "failed"  # never started
+    assert r[("Average reward", "63°")]["status"] == "not run"  # not part of this sweep
+    md = (sweep / "report.md").read_text()
+    assert "**FAILED**" in md and "RuntimeError: boom" in md and "INCOMPLETE" in md and "MISSING" in md
+    assert "env.inclination_deg=45 seed=0" in md and f"hydra.sweep.dir={sweep.resolve()}" in md  # rerun command
+    assert (sweep / "report.png").stat().st_size > 0
+
+    # rerun the crashed cell alone: the report then includes it
+    (crashed / "summary.json").write_text(json.dumps(fe(7.0)))
+    write_report(sweep)
+    r = rows(sweep)
+    assert r[("Average reward", "45°")]["status"] == "partial"  # seed 0 now ok, seed 1 still missing
+    assert float(r[("Average reward", "45°")]["ours_mean"]) == 7.0
+    # rerun a failed cell: its error file is replaced by a summary
+    fixed = sweep / "env.inclination_deg=28,seed=1"
+    (fixed / "error.txt").unlink()
+    (fixed / "summary.json").write_text(json.dumps(fe(9.0)))
+    write_report(sweep)
+    assert rows(sweep)[("Average reward", "28°")]["status"] == "ok"
+    assert report_main([str(sweep), "--quiet"]) == 1  # still cells not ok: exit status 1
+
+
+def test_cell_missing_a_field_is_failed_not_dropped(tmp_path):
+    sweep = tmp_path / "s"
+    make_job(sweep, ["env.n_agents=3", "seed=0"], fe(1.0), experiment="table3_2")  # no eval_n_agents in summary
+    write_report(sweep)
+    r = rows(sweep)
+    assert r[("n=3 | T", "m=5")]["status"] == "failed" and "could not compute" in r[("n=3 | T", "m=5")]["problems"]
+    assert r[("n=5 | T", "m=5")]["status"] == "not run"
+
+
+def test_report_cli_errors(tmp_path, capsys):
+    assert report_main([str(tmp_path / "nope")]) == 2
+    (tmp_path / "empty").mkdir()
+    assert report_main([str(tmp_path / "empty")]) == 2
+    assert "pass --table" in capsys.readouterr().err
+
+
+def test_thesis_values_cover_every_printed_cell():
+    values = thesis_values()
+    for name, table in TABLES.items():
+        keys = {(e.row, e.column) for e in table.entries}
+        printed = {(r, c) for r, cols in values.get(name, {}).items() for c in cols}
+        ours_only = {k for k in keys if "(ours)" in k[0]}
+        if name == "fig3_3":
+            assert not printed
+            continue
+        assert printed == keys - ours_only, name  # same layout as the data file, key for key
+        for r, c in printed:
+            assert not math.isnan(parse_printed(values[name][r][c])), (name, r, c)
+    assert values["table3_6"]["Average Reward"]["1.0"] == "25.965"  # exactly as printed
+
+
+def _episodes(final, start, dist, actions, coll):
+    return {"metrics": {"collision_events_per_agent": coll},
+            "agents": {"final_goal_distance_m": final, "start_goal_distance_m": start, "distance_m": dist,
+                       "actions": actions}}
+
+
+def test_improvement_metrics_eqs_3_11_3_12():
+    start = [[500.0, 500.0], [600.0, 400.0]]
+    hidden = _episodes([[100.0, 0.0], [0.0, 0.0]], start, [[1200.0, 1000.0], [1000.0, 1000.0]],
+                       [[6, 4], [5, 5]], [1.0, 0.0])
+    sharing = _episodes([[0.0, 0.0], [50.0, 50.0]], start, [[1000.0, 1000.0], [1000.0, 1000.0]],
+                        [[5, 5], [0, 0]], [0.0, 1.0])
+    per = improvement_per_scenario(hidden, sharing)
+    assert per["collisions"] == [1.0, -1.0]
+    assert per["distance_remaining"] == [100.0 / 1000.0, -100.0 / 1000.0]
+    assert per["distance_traveled"] == [200.0 / 2000.0, 0.0]
+    assert per["delta_v"][0] == 0.0 and math.isnan(per["delta_v"][1])  # no sharing actions: left out
+    other = _episodes(hidden["agents"]["final_goal_distance_m"], [[1.0, 1.0], [1.0, 1.0]],
+                      hidden["agents"]["distance_m"], hidden["agents"]["actions"], [0.0, 0.0])
+    with pytest.raises(ValueError, match="different scenarios"):
+        improvement_per_scenario(other, sharing)
