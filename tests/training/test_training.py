@@ -128,3 +128,13 @@ def test_evaluate_cli_other_team_size_and_render(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         evaluate_main([f"checkpoint={tmp_path / 'missing'}"])
     assert e.value.code == 2
+
+
+def test_evaluation_does_not_disturb_training(tmp_path):
+    often = make_cfg(tmp_path / "often", "rmappo", "mlp", "local", total_frames=3 * 16 * 50, eval_every=1)
+    never = replace(often, run_dir=str(tmp_path / "never"), budget=replace(often.budget, eval_every=1000))
+    train(often)
+    train(never)
+    a, b = load_checkpoint(tmp_path / "often"), load_checkpoint(tmp_path / "never")
+    for k in a["actor"]:
+        assert torch.equal(a["actor"][k], b["actor"][k]), k
