@@ -1,0 +1,59 @@
+"""The crossing scenario of Table 3.5, the detailed evaluation (per agent / per class) and the
+method / setup groups and seed resolver used by the table experiments."""
+import pytest
+import torch
+
+from spacemarl.config import METHODS, SETUPS, _seed_list
+from spacemarl.envs import EnvConfig, make_env
+from spacemarl.errors import ConfigError
+from spacemarl.training.evaluation import evaluate
+from spacemarl.training.extra_eval import evaluate_detailed, team_config
+from spacemarl.training.policy import RandomPolicy
+
+
+def test_crossing_paths_equal_and_cross_midway():
+    env = make_env(n_agents=2, n_obstacles=0, num_envs=200, scenario="crossing", seed=7)
+    env.reset()
+    ps = env.physical_state()
+    start, goal = ps["agent_pos"].double(), ps["goal_pos"].double()
+    length = (goal - start).norm(dim=-1)
+    assert torch.allclose(length[:, 0], length[:, 1], atol=1e-5)  # same distance to travel
+    mid = 0.5 * (start + goal)
+    assert torch.allclose(mid[:, 0], mid[:, 1], atol=1e-5)  # the straight paths cross at their midpoints
+    d = start[:, 1] - start[:, 0]
+    assert float(d.norm(dim=-1).min()) > 0.2  # no contact at reset
+    assert float(start.abs().max()) <= 1.0 and float(goal.abs().max()) <= 1.0
+    again = make_env(n_agents=2, n_obstacles=0, num_envs=200, scenario="crossing", seed=7)
+    again.reset()
+    assert torch.equal(again.physical_state()["agent_pos"], ps["agent_pos"])  # a fixed, seeded set
+
+
+def test_crossing_needs_two_agents_rendezvous():
+    with pytest.raises(ConfigError, match="scenario=crossing"):
+        EnvConfig(n_agents=3, scenario="crossing").validate()
+    with pytest.raises(ConfigError, match="env.scenario"):
+        EnvConfig(scenario="nope").validate()
+    make_env(n_agents=2, n_obstacles=3, num_envs=4, scenario="crossing").reset()  # obstacles placed too
+
+
+def test_detailed_evaluation_matches_evaluate_and_splits_classes():
+    cfg = EnvConfig(n_agents=3, n_obstacles=3, noise_sigma=[0.5])
+    plain = evaluate(RandomPolicy(seed=1), cfg, 12, seed=5)
+    detail, rows = evaluate_detailed(RandomPolicy(seed=1), cfg, 12, seed=5)
+    assert len(rows["metrics"]["reward"]) == 12 and len(rows["agents"]["reached"][0]) == 3
+    assert abs(sum(rows["metrics"]["reward"]) / 12 - plain["reward"]) < 1e-9  # the same episodes
+    per_agent_dv = sum(a["actions"] for a in detail["per_agent"]) / 3 * (1.0 / 18.0 * 30.0)
+    assert abs(per_agent_dv - plain["delta_v_per_agent_mps"]) < 1e-6
+    assert detail["per_class"]["noisy"]["count"] == 1 and detail["per_class"]["clean"]["count"] == 2
+    assert set(detail["connectivity_pairs"]) == {"clean-clean", "clean-noisy"}
+    clean = detail["per_class"]["clean"]["reward"]
+    assert abs(clean - (detail["per_agent"][1]["reward"] + detail["per_agent"][2]["reward"]) / 2) < 1e-9
+    assert team_config(EnvConfig(n_agents=3, noise_sigma=[0.1, 0.2, 0.3]), 2).noise_sigma == [0.1, 0.2]
+
+
+def test_groups_and_seed_list():
+    assert set(METHODS) >= {"spacemarl", "spacemarl_transfer", "rmappo_global", "rmappo_local"}
+    assert (SETUPS["cluster"]["n_agents"], SETUPS["cluster"]["n_obstacles"]) == (4, 1)
+    assert _seed_list(0, 2) == "0,1" and _seed_list(3, 2) == "0,1,2"
+    with pytest.raises(ConfigError):
+        _seed_list(0, 0)
