@@ -57,3 +57,27 @@ def test_groups_and_seed_list():
     assert _seed_list(0, 2) == "0,1" and _seed_list(3, 2) == "0,1,2"
     with pytest.raises(ConfigError):
         _seed_list(0, 0)
+
+
+@pytest.mark.parametrize("name,cells", [("fig3_3", 4), ("table3_2", 2), ("table3_3", 8), ("table3_4", 9),
+                                        ("table3_5", 2), ("table3_6", 10), ("table3_7", 6), ("tableA_3", 1)])
+def test_experiment_sweeps_cover_the_table_layout(name, cells):
+    """Each experiment's multirun expands to cells x seeds jobs, and every printed cell of the
+    table's layout is fed by one of them (the report's selectors match the sweep's values)."""
+    from hydra import compose, initialize_config_dir
+
+    from spacemarl.report import matches
+    from spacemarl.report.callback import sweep_jobs
+    from spacemarl.report.collect import Job
+    from spacemarl.report.tables import TABLES
+    from spacemarl.run import CONF_DIR
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[f"+experiment={name}", "budget=thesis"],
+                      return_hydra_config=True)
+    assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and "joblib" in cfg.hydra.launcher._target_
+    assert cfg.threads == 1 and cfg.hydra.callbacks.report._target_.endswith("ReportCallback")
+    jobs = [Job(overrides=o) for o in sweep_jobs(cfg)]
+    assert len(jobs) == cells * 5  # budget=thesis: 5 seeds
+    for e in TABLES[name].entries:
+        for sel in e.cells.values():
+            assert sum(matches(j, sel) for j in jobs) == (5 if sel or cells == 1 else len(jobs)), (e.row, e.column)
