@@ -293,7 +293,7 @@ def plot_curves(table: Table, results: list[CellResult], jobs: list[Job], path: 
             if not x:
                 ax.plot([], [], label=f"{label} (no finished run)")
                 continue
-            ax.plot(x, m, label=f"{label} ({k} seeds)")
+            ax.plot(x, m, marker="o", ms=2.5, label=f"{label} ({k} seeds)")
             ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], alpha=0.2)
     for ax, key in zip(axes, ("episode reward (team, training)", "success rate (training)")):
         ax.set_xlabel("environment steps (transfer: offset by ground pre-training)")
