@@ -156,8 +156,7 @@ class SatelliteEnv(EnvBase):
         self.dist_t = torch.zeros(n, e, b, dtype=dt, device=dev)
         self._node_type = self._types.view(1, 1, e).expand(b, n, e)
         self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
-        self._traj: list[torch.Tensor] = []  # world 0's entity positions, for render_episode
-        self._traj_edges: list[torch.Tensor] = []
+        self._traj: list[torch.Tensor] = []  # world 0's entity positions [E, 2] per step, for render_episode
 
     # ------------------------------------------------------------------ TorchRL API
     def _set_seed(self, seed: int | None) -> None:
@@ -186,14 +185,14 @@ class SatelliteEnv(EnvBase):
                 self.comm_edges[idx] = 0
                 self.prev_contact_t[:, :, idx] = False
             if idx is None or bool((idx == 0).any()):
-                self._traj, self._traj_edges = [], []
+                self._traj = []
         out, _ = self._observe()
         if m > 0 and (idx is None or bool((idx == 0).any())):
             self._record_world0(out)
         out["episode_metrics"] = self._no_metrics.clone()
         false = torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device)
         out["done"], out["terminated"], out["truncated"] = false, false.clone(), false.clone()
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.n_agents
@@ -226,7 +225,7 @@ class SatelliteEnv(EnvBase):
         out["agents"]["reward"] = team.unsqueeze(-1)
         out["done"], out["terminated"], out["truncated"] = done, torch.zeros_like(done), done
         self._record_world0(out)
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ mechanics
     def _sample_worlds(self, m: int) -> torch.Tensor:
@@ -311,7 +310,7 @@ class SatelliteEnv(EnvBase):
             agents["edge_dist"] = _batch_first(self.dist_t, (b, n, e))
         obs_t = torch.cat(parts, 1)
         agents["observation"] = _batch_first(obs_t, (b, n, obs_t.shape[1]))
-        agents_td = TensorDict(agents, batch_size=(b, n), device=self.device)
+        agents_td = TensorDict._new_unsafe(agents, batch_size=torch.Size((b, n)), device=self.device)
         return {"agents": agents_td}, goal_dist
 
     @property
@@ -359,8 +358,6 @@ class SatelliteEnv(EnvBase):
     def _record_world0(self, out: dict) -> None:
         if len(self._traj) <= self.steps_per_episode:
             self._traj.append(self.state_t[:, :2, 0].clone())
-            d0 = self.dist_t[..., 0]
-            self._traj_edges.append((d0 > 0) & (d0 < self.rho))
 
     # ------------------------------------------------------------------ user helpers
     def physical_state(self) -> dict[str, torch.Tensor]:
@@ -388,9 +385,9 @@ class SatelliteEnv(EnvBase):
         if obstacle_vel is not None:
             self.state[:, n + g:, 2:] = conv(obstacle_vel, v)
         out, _ = self._observe()
-        self._traj, self._traj_edges = [], []
+        self._traj = []
         self._record_world0(out)
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     def render_episode(self, path: str, world: int = 0) -> str:
         """Write world 0's episode so far as a PNG (or a GIF when ``path`` ends in .gif)."""
@@ -398,7 +395,8 @@ class SatelliteEnv(EnvBase):
         if world != 0:
             raise ValueError(f"world={world}: only world 0 is recorded; valid: 0")
         traj = torch.stack(self._traj).cpu() * self.units.length_km
-        edges = torch.stack(self._traj_edges).cpu()
+        d = (traj.unsqueeze(1) - traj[:, :self.n_agents].unsqueeze(2)).norm(dim=-1)  # [T, N, E]
+        edges = (d > 0) & (d < self.cfg.sensing_radius_km)
         return render_trajectory(path, traj, edges, self.n_agents, self.n_landmarks,
                                  self.cfg.sensing_radius_km, self.cfg.collision_distance_km / 2,
                                  self.goal_pos[0].cpu() * self.units.length_km,
