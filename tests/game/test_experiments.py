@@ -2,7 +2,6 @@
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -29,15 +28,14 @@ def test_fig5_1_writes_png(tmp_path):
     assert "0% with theta >= Pc" in text  # never move when the risk is acceptable
 
 
-def test_table5_8_and_n30_timing(tmp_path):
+def test_table5_8_and_n30_solves(tmp_path):
+    """n = 30 is solved exactly (its <= 5 s timing is measured by benchmarks/pc_throughput.py)."""
     text = experiments.table5_8(tmp_path)
     assert "Force opponent to maneuver" in text  # the thesis column is printed
     assert (tmp_path / "table5_8.csv").exists()
     sc = ConjunctionScenario()
     sc.initial_states()
-    t0 = time.perf_counter()
     sol = solve_exact(pc_table(sc, 30, 720.0)["pc"])
-    assert time.perf_counter() - t0 <= 5.0
     assert abs(sum(sol.outcome.values()) - 1) < 1e-9
 
 
