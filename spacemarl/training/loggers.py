@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import secrets
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +67,7 @@ class WandbLogger:
                 "api.wandb.ai" in (Path.home() / ".netrc").read_text()
             mode = os.environ.get("WANDB_MODE", "online" if has_key else "offline")
         id_file = run_dir / "wandb_id.txt"
-        run_id = id_file.read_text().strip() if id_file.exists() else wandb.util.generate_id()
+        run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(6)
         atomic_write_text(id_file, run_id)
         self.resume_step = resume_step
         self.run = wandb.init(project=project, group=group, config=config, dir=str(run_dir), mode=mode,

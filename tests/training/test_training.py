@@ -138,3 +138,13 @@ def test_evaluation_does_not_disturb_training(tmp_path):
     a, b = load_checkpoint(tmp_path / "often"), load_checkpoint(tmp_path / "never")
     for k in a["actor"]:
         assert torch.equal(a["actor"][k], b["actor"][k]), k
+
+
+def test_all_loggers_offline(tmp_path):
+    cfg = make_cfg(tmp_path, "rmappo", "mlp", "local", epochs=1)
+    cfg = replace(cfg, logger=replace(cfg.logger, backends=["csv", "tensorboard", "wandb"], wandb_mode="offline"))
+    train(cfg)
+    assert len(_rows(tmp_path / "metrics.csv")) == 2
+    assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
+    run_id = (tmp_path / "wandb_id.txt").read_text().strip()
+    assert list((tmp_path / "wandb").glob(f"offline-run-*-{run_id}"))
