@@ -10,7 +10,6 @@ import argparse
 import resource
 import tempfile
 import time
-from dataclasses import replace
 
 import torch
 

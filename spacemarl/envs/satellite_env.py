@@ -6,7 +6,6 @@ or entities in ``_step`` or ``_reset``.
 """
 from __future__ import annotations
 
-import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
