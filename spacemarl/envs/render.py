@@ -1,16 +1,11 @@
 """Episode rendering: Hill-frame trajectories, goals, obstacles, sensing radius and graph edges."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import torch
 
-
-def _atomic_target(path: Path) -> tuple[int, str]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(dir=path.parent, suffix=path.suffix)
+from spacemarl.utils.io import atomic_write
 
 
 def render_trajectory(path: str, traj: torch.Tensor, edges: torch.Tensor, n_agents: int, n_landmarks: int,
@@ -53,10 +48,7 @@ def render_trajectory(path: str, traj: torch.Tensor, edges: torch.Tensor, n_agen
         ax.set_ylabel("y along-track [km]")
         ax.set_title(f"{title}  step {upto}/{traj.shape[0] - 1}")
 
-    fig, ax = plt.subplots(figsize=(6, 6))
-    fd, tmp = _atomic_target(out)
-    os.close(fd)
-    try:
+    def write(tmp: str) -> None:
         if out.suffix.lower() == ".gif":
             from matplotlib.animation import FuncAnimation, PillowWriter
             anim = FuncAnimation(fig, lambda k: draw(ax, k), frames=traj.shape[0])
@@ -64,9 +56,10 @@ def render_trajectory(path: str, traj: torch.Tensor, edges: torch.Tensor, n_agen
         else:
             draw(ax, traj.shape[0] - 1)
             fig.savefig(tmp, dpi=110, bbox_inches="tight", format=out.suffix.lstrip(".") or "png")
-        os.replace(tmp, out)
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    try:
+        atomic_write(out, write, suffix=out.suffix)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return str(out)

@@ -12,14 +12,14 @@ import argparse
 import csv
 import io
 import json
-import os
 import sys
-import tempfile
 import time
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from spacemarl.utils.io import atomic_write
 
 __all__ = ["table5_3", "table5_6", "table5_8", "fig5_1", "EXPERIMENTS", "main"]
 
@@ -31,17 +31,8 @@ def _thesis() -> dict:
 def _write(out_dir: Path, name: str, data: str | bytes) -> Path:
     """Write ``data`` to out_dir/name atomically (temp file in the same folder, then
     os.replace)."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=f".{name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-        os.replace(tmp, out_dir / name)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out_dir / name
+    payload = data.encode() if isinstance(data, str) else data
+    return atomic_write(Path(out_dir) / name, lambda tmp: Path(tmp).write_bytes(payload))
 
 
 def _csv(rows: list[list]) -> str:
