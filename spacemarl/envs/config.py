@@ -13,6 +13,8 @@ MOTIONS = ("fixed", "natural")
 REWARD_VARIANTS = ("repeated", "piecewise", "single")
 REWARD_SHARING = ("team", "individual")
 PHYSICS = ("spec", "code_faithful")
+# auto: the fused numba kernels on CPU, the torch reference path on other devices
+BACKENDS = ("auto", "torch", "numba")
 DEFAULT_EPISODE_LENGTH = {"rendezvous": 25, "cluster": 30, "trailing": 30}
 
 
@@ -60,6 +62,8 @@ class EnvConfig:
     ground_damping: float = 0.25
     contact_force: float = 100.0
     contact_margin: float = 1e-3
+    # Step implementation: fused CPU kernels ("numba"), plain torch ops ("torch"), or "auto".
+    backend: str = "auto"
 
     @property
     def steps_per_episode(self) -> int:
@@ -89,6 +93,7 @@ class EnvConfig:
         check_choice(p + "reward_variant", self.reward_variant, REWARD_VARIANTS)
         check_choice(p + "reward_sharing", self.reward_sharing, REWARD_SHARING)
         check_choice(p + "physics", self.physics, PHYSICS)
+        check_choice(p + "backend", self.backend, BACKENDS)
         check_choice(p + "scenario", self.scenario, SCENARIOS)
         check_scenario(self.scenario, self.n_agents, self.task)
         for key in ("n_agents", "num_envs"):

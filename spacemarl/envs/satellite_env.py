@@ -2,7 +2,9 @@
 
 Entities are stored in one tensor, agents first, then landmarks (goals), then obstacles:
 ``state`` [B, E, 4] = (x, y, vx, vy) in core units (L, tau). Nothing loops over worlds, agents
-or entities in ``_step`` or ``_reset``.
+or entities in Python in ``_step`` or ``_reset``. Two interchangeable step implementations
+(``backend``): fused numba kernels that make one pass over each world (CPU; spacemarl/envs/fused.py)
+and plain torch ops on batch-last views (any device; the reference the kernels are tested against).
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from spacemarl.envs.sampling import check_packable, sample_separated
 from spacemarl.envs.scenarios import crossing_points
 from spacemarl.envs.tasks import TaskTargets
 from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
+from spacemarl.errors import ConfigError
 
 AGENT, GOAL, OBSTACLE, NOISE_AGENT = range(4)
 ENTITY_TYPES = ("agent", "goal", "obstacle", "noise_agent")
@@ -50,11 +53,24 @@ class SatelliteEnv(EnvBase):
         self.n_entities = cfg.n_entities
         self.steps_per_episode = cfg.steps_per_episode
         self._rng = torch.Generator(device=self.device)
+        self.backend = self._choose_backend(cfg.backend)
         self._build_constants()
         self._check_feasible()
         self._build_specs()
         self._allocate_state()
+        self._fused = None
+        if self.backend == "numba":
+            from spacemarl.envs.fused import FusedStepper
+            self._fused = FusedStepper(self)
         self.set_seed(0 if seed is None else seed)
+
+    def _choose_backend(self, backend: str) -> str:
+        if backend == "auto":
+            return "numba" if self.device.type == "cpu" else "torch"
+        if backend == "numba" and self.device.type != "cpu":
+            raise ConfigError(f"env.backend='numba' runs on CPU only, not device={str(self.device)!r}; "
+                              "valid: backend=torch or auto on this device")
+        return backend
 
     # ------------------------------------------------------------------ construction
     def _build_constants(self) -> None:
@@ -144,12 +160,13 @@ class SatelliteEnv(EnvBase):
         # The state and the geometry are kept batch-last ([E, 4, B], [N, E, B], ...) so that
         # broadcasting runs over contiguous batch rows: on CPU about 10x faster than batch-first
         # tensors whose inner dimensions are 2 or 6 wide. Outputs are transposed to batch-first once.
-        self.state_t = torch.zeros(e, 4, b, dtype=dt, device=dev)
+        # Buffers are batch-first (the fused kernels' layout); the torch path works on batch-last views.
+        self._state = torch.zeros(b, e, 4, dtype=dt, device=dev)
         self.t = torch.zeros(b, dtype=torch.long, device=dev)
         self.acc = torch.zeros(b, n, M.N_CHANNELS, dtype=dt, device=dev)
         self.comm_edges = torch.zeros(b, dtype=dt, device=dev)
-        self.prev_contact_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)
-        self.goal_pos_t = torch.zeros(n, 2, b, dtype=dt, device=dev)
+        self._prev_contact = torch.zeros(b, n, e, dtype=torch.bool, device=dev)
+        self._goal_pos = torch.zeros(b, n, 2, dtype=dt, device=dev)
         self.edge_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)
         self.rel_t = torch.zeros(n, e, 2, b, dtype=dt, device=dev)  # entity j relative to agent i
         self.dist_t = torch.zeros(n, e, b, dtype=dt, device=dev)
@@ -172,17 +189,17 @@ class SatelliteEnv(EnvBase):
         if m > 0:
             fresh = self._sample_worlds(m)
             if idx is None:
-                self.state_t.copy_(fresh.permute(1, 2, 0))
+                self._state.copy_(fresh)
                 self.t.zero_()
                 self.acc.zero_()
                 self.comm_edges.zero_()
-                self.prev_contact_t.zero_()
+                self._prev_contact.zero_()
             else:
-                self.state_t[:, :, idx] = fresh.permute(1, 2, 0)
+                self._state[idx] = fresh
                 self.t[idx] = 0
                 self.acc[idx] = 0
                 self.comm_edges[idx] = 0
-                self.prev_contact_t[:, :, idx] = False
+                self._prev_contact[idx] = False
             if idx is None or bool((idx == 0).any()):
                 self._traj = []
         out, _ = self._observe()
@@ -194,10 +211,54 @@ class SatelliteEnv(EnvBase):
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        n = self.n_agents
         action = tensordict.get(("agents", "action"))
         if action.dim() == 3:  # one-hot
             action = action.argmax(-1)
+        action = action.to(torch.long)
+        if self._fused is not None:
+            out, reward, at_goal = self._step_fused(action)
+        else:
+            out, reward, at_goal = self._step_torch(action)
+        n = self.n_agents
+        done = (self.t >= self.steps_per_episode).unsqueeze(-1)
+        if bool(done.any()):
+            em = M.episode_metrics(self.acc, self.comm_edges, at_goal, self.steps_per_episode,
+                                   self.delta_v_per_burn_mps, self.units.length_km * 1e3)
+            out["episode_metrics"] = torch.where(done, em, 0.0)
+        else:
+            out["episode_metrics"] = self._no_metrics.clone()
+        out["agents"]["reward"] = reward
+        out["done"], out["terminated"], out["truncated"] = done, torch.zeros_like(done), done
+        self._record_world0(out)
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    def _step_fused(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor]:
+        """One step through the numba kernels: (output dict, reward [B, N, 1], at_goal [B, N])."""
+        self._fused.advance(action)
+        self.t += 1
+        agents, _, reward, at_goal = self._fused.observe(self._formation_goals(), self._noise(), True, action)
+        return {"agents": TensorDict._new_unsafe(agents, batch_size=torch.Size((self.batch_size[0], self.n_agents)),
+                                                 device=self.device)}, reward, at_goal
+
+    def _formation_goals(self) -> torch.Tensor | None:
+        """Matched formation targets [B, N, 2] (None for rendezvous, whose goals are the landmarks)."""
+        n, g = self.n_agents, self.n_landmarks
+        if self.cfg.task == "rendezvous":
+            self._goal_pos = self._state[:, n:n + g, :2]
+            return None
+        self._goal_pos = self.targets.goals(self._state[:, n:n + g, :2], self._state[:, :n, :2])
+        return self._goal_pos
+
+    def _noise(self) -> torch.Tensor | None:
+        """Standard-normal draws [B, N, 4] for the agents' own-state noise (None without noise)."""
+        if self._noise_sigma is None:
+            return None
+        return torch.randn(self.batch_size[0], self.n_agents, 4, generator=self._rng, dtype=self.dtype,
+                           device=self.device)
+
+    def _step_torch(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor]:
+        """One step with plain torch ops on batch-last views (the reference implementation)."""
+        n = self.n_agents
         st = self.state_t
         old_pos_t = st[:n, :2].clone()
         inc_t = self._burn_table[action].permute(1, 2, 0)  # [N, 4, B]
@@ -213,18 +274,8 @@ class SatelliteEnv(EnvBase):
         at_goal = goal_dist < self.goal_radius
         reward = self._reward(goal_dist, at_goal, n_coll)
         self._accumulate(action, old_pos_t, at_goal, contact_t, n_coll, reward)
-        done = (self.t >= self.steps_per_episode).unsqueeze(-1)
-        if bool(done.any()):
-            em = M.episode_metrics(self.acc, self.comm_edges, at_goal, self.steps_per_episode,
-                                   self.delta_v_per_burn_mps, self.units.length_km * 1e3)
-            out["episode_metrics"] = torch.where(done, em, 0.0)
-        else:
-            out["episode_metrics"] = self._no_metrics.clone()
         team = reward.sum(-1, keepdim=True).expand(-1, n) if self.cfg.reward_sharing == "team" else reward
-        out["agents"]["reward"] = team.unsqueeze(-1)
-        out["done"], out["terminated"], out["truncated"] = done, torch.zeros_like(done), done
-        self._record_world0(out)
-        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+        return out, team.unsqueeze(-1).contiguous(), at_goal
 
     # ------------------------------------------------------------------ mechanics
     def _sample_worlds(self, m: int) -> torch.Tensor:
@@ -265,29 +316,26 @@ class SatelliteEnv(EnvBase):
         mag = torch.where(self._collide_mask, self.cfg.contact_force * pen / d, 0.0)
         return -(mag.unsqueeze(2) * self.rel_t).sum(1)
 
-    def _goals_t(self) -> torch.Tensor:
-        """Each agent's goal position, [N, 2, B]."""
-        n, g = self.n_agents, self.n_landmarks
-        if self.cfg.task == "rendezvous":
-            return self.state_t[n:n + g, :2]
-        state = self.state
-        return self.targets.goals(state[:, n:n + g, :2], state[:, :n, :2]).permute(1, 2, 0)
-
     def _observe(self) -> tuple[dict, torch.Tensor]:
         """Observation tensors of the current state, and each agent's true distance to its goal [B, N]."""
+        if self._fused is not None:
+            agents, goal_dist, _, _ = self._fused.observe(self._formation_goals(), self._noise(), False)
+            b = self.batch_size[0]
+            return {"agents": TensorDict._new_unsafe(agents, batch_size=torch.Size((b, self.n_agents)),
+                                                     device=self.device)}, goal_dist
         n, e, b, st = self.n_agents, self.n_entities, self.batch_size[0], self.state_t
         pos_t = st[:, :2]
-        goal_t = self._goals_t()
-        self.goal_pos_t = goal_t
+        goal_f = self._formation_goals()
+        goal_t = (self._goal_pos if goal_f is None else goal_f).permute(1, 2, 0)
         self.rel_t = pos_t.unsqueeze(0) - pos_t[:n].unsqueeze(1)  # [N, E, 2, B]
         dx, dy = self.rel_t[:, :, 0], self.rel_t[:, :, 1]
         self.dist_t = (dx * dx + dy * dy).sqrt_()  # [N, E, B]
         gd = goal_t - pos_t[:n]
         goal_dist = (gd[:, 0] * gd[:, 0] + gd[:, 1] * gd[:, 1]).sqrt_().T
         own_t = st[:n]
-        if self._noise_sigma is not None:  # each agent's own state is observed with noise (SPEC 4)
-            eps = torch.randn(n, 4, b, generator=self._rng, dtype=self.dtype, device=self.device)
-            own_t = own_t + eps * self._noise_sigma
+        eps = self._noise()
+        if eps is not None:  # each agent's own state is observed with noise (SPEC 4)
+            own_t = own_t + eps.permute(1, 2, 0) * self._noise_sigma
         own_pos_t, own_vel_t = own_t[:, :2], own_t[:, 2:]
         parts = [own_vel_t, own_pos_t, goal_t - own_pos_t]
         agents: dict = {}
@@ -314,13 +362,18 @@ class SatelliteEnv(EnvBase):
 
     @property
     def state(self) -> torch.Tensor:
-        """Batch-first view [B, E, 4] of the state (x, y, vx, vy) in core units; writable."""
-        return self.state_t.permute(2, 0, 1)
+        """The state [B, E, 4] (x, y, vx, vy) in core units; writable."""
+        return self._state
+
+    @property
+    def state_t(self) -> torch.Tensor:
+        """Batch-last view [E, 4, B] of the state (the torch path's working layout)."""
+        return self._state.permute(1, 2, 0)
 
     @property
     def goal_pos(self) -> torch.Tensor:
         """Each agent's current goal [B, N, 2] in core units."""
-        return self.goal_pos_t.permute(2, 0, 1)
+        return self._goal_pos
 
     def _reward(self, d: torch.Tensor, at_goal: torch.Tensor, n_coll: torch.Tensor) -> torch.Tensor:
         """Per-agent reward [B, N] from goal distances ``d`` (SPEC 3)."""
@@ -341,8 +394,8 @@ class SatelliteEnv(EnvBase):
         """Add this step to the per-agent episode accumulators (one fused add over all channels)."""
         dt, n = self.dtype, self.n_agents
         arrived = (at_goal & (self.acc[..., M.REACHED] == 0)).to(dt)
-        new_contacts = (contact_t & ~self.prev_contact_t).sum(1).T.to(dt)
-        self.prev_contact_t = contact_t
+        new_contacts = (contact_t & ~self._prev_contact.permute(1, 2, 0)).sum(1).T.to(dt)
+        self._prev_contact.copy_(contact_t.permute(2, 0, 1))
         moved = self.state_t[:n, :2] - old_pos_t
         step_len = (moved[:, 0] * moved[:, 0] + moved[:, 1] * moved[:, 1]).sqrt_().T
         edge_t = self.edge_t if self.cfg.info_mode == "graph" else (self.dist_t > 0) & (self.dist_t < self.rho)
@@ -356,7 +409,7 @@ class SatelliteEnv(EnvBase):
 
     def _record_world0(self, out: dict) -> None:
         if len(self._traj) <= self.steps_per_episode:
-            self._traj.append(self.state_t[:, :2, 0].clone())
+            self._traj.append(self._state[0, :, :2].clone())
 
     # ------------------------------------------------------------------ user helpers
     def physical_state(self) -> dict[str, torch.Tensor]:

@@ -65,8 +65,9 @@ def evaluate_detailed(policy: Policy, env_cfg: EnvConfig, episodes: int, seed: i
             action, state = policy.act(td, state, greedy)
             td.set(("agents", "action"), action)
             td = env.step(td)["next"]
-            d = env.dist_t[:, :n]  # [N, N, B]
-            conn += ((d > 0) & (d < env.rho)).permute(2, 0, 1).double()
+            pos = env.state[:, :n, :2]
+            d = (pos.unsqueeze(1) - pos.unsqueeze(2)).norm(dim=-1)  # [B, N, N]
+            conn += ((d > 0) & (d < env.rho)).double()
         acc = env.acc.double()
         final_goal = (env.goal_pos - env.state[:, :n, :2]).norm(dim=-1).double() * L_m
         per_agent = torch.stack([

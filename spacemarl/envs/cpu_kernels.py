@@ -1,0 +1,225 @@
+"""Fused CPU kernels (numba) for SatelliteEnv: one pass over each world per step.
+
+They compute exactly what the torch reference path in ``satellite_env.py`` computes (the tests run
+both backends side by side), but write every output straight into its batch-first tensor instead of
+building ~40 intermediate tensors. Each kernel has a serial and a ``prange`` (multi-threaded) entry
+point over the same per-world function; all arrays are batch-first and C-contiguous:
+
+    state [B, E, 4]  (x, y, vx, vy) of agents, then landmarks, then obstacles
+    goals [B, N, 2]  each agent's goal (only read when ``goals_from_landmarks`` is False)
+"""
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+# accumulator channels, as in spacemarl.envs.metrics
+REACHED, FIRST_ARRIVAL, COLL_STEPS, COLL_EVENTS, BURNS, DISTANCE, REWARD, CONNECTED = range(8)
+# info modes and reward variants as integers
+INFO_LOCAL, INFO_GLOBAL, INFO_GRAPH = range(3)
+REWARD_REPEATED, REWARD_PIECEWISE, REWARD_SINGLE = range(3)
+# Work items of the multi-threaded kernels: contiguous blocks of worlds (a few per thread).
+CHUNKS = 16
+
+# The per-world bodies index arrays directly and never take views (``a[b, i]``): each view
+# costs reference-count updates (atomic operations), several times the arithmetic they wrap.
+_jit = nb.njit(cache=True, nogil=True)
+
+
+@_jit
+def _advance_worlds(lo, hi, state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin,
+                    collide, collision_dist, step_len, scratch):
+    """Advance worlds lo..hi-1 one step: agents burn (and feel MPE contact forces), passive entities coast."""
+    e = state.shape[1]
+    for b in range(lo, hi):
+        # scratch[b, i]: 0-1 agent i's old position, 2-5 its state increment
+        for i in range(n):
+            scratch[b, i, 0] = state[b, i, 0]
+            scratch[b, i, 1] = state[b, i, 1]
+            a = action[b, i]
+            for k in range(4):
+                scratch[b, i, 2 + k] = burn[a, k]
+        if contact_force > 0.0:
+            for i in range(n):
+                fx = 0.0
+                fy = 0.0
+                for j in range(e):
+                    if not collide[i, j]:
+                        continue
+                    dx = state[b, j, 0] - state[b, i, 0]
+                    dy = state[b, j, 1] - state[b, i, 1]
+                    d = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+                    x = -(d - collision_dist) / contact_margin
+                    pen = (x if x > 20.0 else math.log1p(math.exp(x))) * contact_margin
+                    mag = contact_force * pen / d
+                    fx -= mag * dx
+                    fy -= mag * dy
+                for k in range(4):
+                    scratch[b, i, 2 + k] += gamma[k, 0] * fx + gamma[k, 1] * fy
+        for j in range(e):
+            if j >= n and not (p0 <= j < p1):
+                continue
+            s0, s1, s2, s3 = state[b, j, 0], state[b, j, 1], state[b, j, 2], state[b, j, 3]
+            for r in range(4):
+                v = phi[r, 0] * s0 + phi[r, 1] * s1 + phi[r, 2] * s2 + phi[r, 3] * s3
+                state[b, j, r] = v + scratch[b, j, 2 + r] if j < n else v
+        for i in range(n):
+            dx = state[b, i, 0] - scratch[b, i, 0]
+            dy = state[b, i, 1] - scratch[b, i, 1]
+            step_len[b, i] = math.sqrt(dx * dx + dy * dy)
+
+
+@_jit
+def advance_serial(state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin, collide,
+                   collision_dist, step_len, scratch):
+    _advance_worlds(0, state.shape[0], state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin,
+                    collide, collision_dist, step_len, scratch)
+
+
+@nb.njit(cache=True, parallel=True, nogil=True)
+def advance_parallel(state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin, collide,
+                     collision_dist, step_len, scratch):
+    n_worlds = state.shape[0]
+    chunk = (n_worlds + CHUNKS - 1) // CHUNKS
+    for c in nb.prange(CHUNKS):
+        _advance_worlds(c * chunk, min(n_worlds, (c + 1) * chunk), state, phi, burn, gamma, action, n, p0, p1,
+                        contact_force, contact_margin, collide, collision_dist, step_len, scratch)
+
+
+@_jit
+def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
+                   obs, feat, edge, edist, goal_dist,
+                   score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                   collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
+                   distance_clip, team, reward, at_goal, scratch):
+    """Observations of worlds lo..hi-1; with ``score``, also contacts, rewards and episode accumulators."""
+    e = state.shape[1]
+    graph = info_mode == INFO_GRAPH
+    noisy = noise.shape[0] > 0
+    for b in range(lo, hi):
+        # scratch[b, i]: 0-1 agent i's goal, 2 its distance to it, 3 its contacts, 4 its reward
+        for i in range(n):
+            scratch[b, i, 0] = state[b, n + i, 0] if goals_from_landmarks else goals[b, i, 0]
+            scratch[b, i, 1] = state[b, n + i, 1] if goals_from_landmarks else goals[b, i, 1]
+        comm_b = 0.0
+        for i in range(n):
+            px, py, vx, vy = state[b, i, 0], state[b, i, 1], state[b, i, 2], state[b, i, 3]
+            ox, oy, ovx, ovy = px, py, vx, vy  # the agent's own state as it observes it
+            if noisy:
+                ox += noise[b, i, 0] * sigma[i]
+                oy += noise[b, i, 1] * sigma[i]
+                ovx += noise[b, i, 2] * sigma[i]
+                ovy += noise[b, i, 3] * sigma[i]
+            obs[b, i, 0] = ovx
+            obs[b, i, 1] = ovy
+            obs[b, i, 2] = ox
+            obs[b, i, 3] = oy
+            obs[b, i, 4] = scratch[b, i, 0] - ox
+            obs[b, i, 5] = scratch[b, i, 1] - oy
+            gx = scratch[b, i, 0] - px
+            gy = scratch[b, i, 1] - py
+            scratch[b, i, 2] = math.sqrt(gx * gx + gy * gy)
+            if info_mode == INFO_GLOBAL:
+                col = 6
+                for j in range(e):
+                    if j != i:
+                        obs[b, i, col] = state[b, j, 0] - ox
+                        obs[b, i, col + 1] = state[b, j, 1] - oy
+                        col += 2
+            contacts = 0.0
+            new_contacts = 0.0
+            connected = False
+            for j in range(e):
+                sx, sy = state[b, j, 0], state[b, j, 1]
+                dx = sx - px
+                dy = sy - py
+                d = math.sqrt(dx * dx + dy * dy)
+                is_edge = (d > 0.0) & (d < rho)
+                if graph:
+                    feat[b, i, j, 0] = sx - ox
+                    feat[b, i, j, 1] = sy - oy
+                    feat[b, i, j, 2] = state[b, j, 2] - ovx
+                    feat[b, i, j, 3] = state[b, j, 3] - ovy
+                    tx = scratch[b, j, 0] if j < n else sx
+                    ty = scratch[b, j, 1] if j < n else sy
+                    feat[b, i, j, 4] = (tx - ox) * goal_keep[i, j]
+                    feat[b, i, j, 5] = (ty - oy) * goal_keep[i, j]
+                    edge[b, i, j] = is_edge
+                    edist[b, i, j] = d
+                if score:
+                    contact = (d < collision_dist) & collide[i, j]
+                    contacts += contact
+                    new_contacts += contact & ~prev_contact[b, i, j]
+                    prev_contact[b, i, j] = contact
+                    connected |= is_edge
+                    comm_b += is_edge & agent_agent[i, j]
+            if score:
+                scratch[b, i, 3] = contacts
+                acc[b, i, COLL_EVENTS] += new_contacts
+                acc[b, i, CONNECTED] += connected
+        for i in range(n):
+            goal_dist[b, i] = scratch[b, i, 2]
+        if not score:
+            continue
+        comm[b] += comm_b
+        shaped = 0.0
+        if not is_rendezvous:
+            for i in range(n):
+                shaped += scratch[b, i, 2]
+            shaped = min(shaped / n, distance_clip)
+        total = 0.0
+        for i in range(n):
+            arrived_now = scratch[b, i, 2] < goal_radius
+            first = arrived_now and acc[b, i, REACHED] == 0.0
+            if is_rendezvous:
+                if not arrived_now:
+                    scratch[b, i, 4] = -scratch[b, i, 2]
+                elif reward_variant == REWARD_REPEATED or first:
+                    scratch[b, i, 4] = goal_bonus
+                else:
+                    scratch[b, i, 4] = 0.1 * goal_bonus if reward_variant == REWARD_PIECEWISE else 0.0
+            else:
+                scratch[b, i, 4] = -shaped
+            scratch[b, i, 4] -= collision_penalty * scratch[b, i, 3]
+            total += scratch[b, i, 4]
+            at_goal[b, i] = arrived_now
+            if first:
+                acc[b, i, REACHED] += 1.0
+                acc[b, i, FIRST_ARRIVAL] += t[b]
+            acc[b, i, COLL_STEPS] += scratch[b, i, 3]
+            acc[b, i, BURNS] += action[b, i] > 0
+            acc[b, i, DISTANCE] += step_len[b, i]
+            acc[b, i, REWARD] += scratch[b, i, 4]
+        for i in range(n):
+            reward[b, i, 0] = total if team else scratch[b, i, 4]
+
+
+@_jit
+def observe_serial(state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
+                   obs, feat, edge, edist, goal_dist,
+                   score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                   collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
+                   distance_clip, team, reward, at_goal, scratch):
+    _observe_worlds(0, state.shape[0], state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep,
+                    rho, obs, feat, edge, edist, goal_dist,
+                    score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                    collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
+                    collision_penalty, distance_clip, team, reward, at_goal, scratch)
+
+
+@nb.njit(cache=True, parallel=True, nogil=True)
+def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
+                     obs, feat, edge, edist, goal_dist,
+                     score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                     collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
+                     distance_clip, team, reward, at_goal, scratch):
+    n_worlds = state.shape[0]
+    chunk = (n_worlds + CHUNKS - 1) // CHUNKS
+    for c in nb.prange(CHUNKS):
+        _observe_worlds(c * chunk, min(n_worlds, (c + 1) * chunk), state, goals, goals_from_landmarks, n, noise,
+                        sigma, info_mode, goal_keep, rho, obs, feat, edge, edist, goal_dist,
+                        score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                        collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
+                        collision_penalty, distance_clip, team, reward, at_goal, scratch)
