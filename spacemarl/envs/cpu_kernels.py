@@ -223,3 +223,43 @@ def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_m
                         score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                         collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
                         collision_penalty, distance_clip, team, reward, at_goal, scratch)
+
+
+@_jit
+def place_sequentially(pool, half_width, separation2, fixed, fixed_separation2, out):
+    """Sequential rejection placement: point k takes the next pool candidate that keeps its separations.
+
+    pool [W, P, 2] U(0, 1) draws, in order, scaled to candidates in U(-half_width, half_width)^2; separation2 [K, K] squared minimum distances (used for
+    j < k; 0 means none); fixed [W, F, 2] points every new point keeps ``fixed_separation2`` from.
+    Writes out [W, K, 2]; returns a [W] flag of worlds whose pool ran out (to be redrawn).
+    """
+    n_worlds, n_cand = pool.shape[0], pool.shape[1]
+    count, n_fixed = out.shape[1], fixed.shape[1]
+    failed = np.zeros(n_worlds, dtype=np.bool_)
+    for w in range(n_worlds):
+        ptr = 0
+        for k in range(count):
+            placed = False
+            while not placed and ptr < n_cand:
+                x = (2.0 * pool[w, ptr, 0] - 1.0) * half_width
+                y = (2.0 * pool[w, ptr, 1] - 1.0) * half_width
+                ptr += 1
+                placed = True
+                for j in range(k):
+                    dx, dy = x - out[w, j, 0], y - out[w, j, 1]
+                    if dx * dx + dy * dy < separation2[k, j]:
+                        placed = False
+                        break
+                if placed and fixed_separation2 > 0.0:
+                    for f in range(n_fixed):
+                        dx, dy = x - fixed[w, f, 0], y - fixed[w, f, 1]
+                        if dx * dx + dy * dy < fixed_separation2:
+                            placed = False
+                            break
+                if placed:
+                    out[w, k, 0] = x
+                    out[w, k, 1] = y
+            if not placed:
+                failed[w] = True
+                break
+    return failed

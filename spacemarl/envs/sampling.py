@@ -1,8 +1,11 @@
-"""Vectorised rejection sampling of reset positions with minimum separations (SPEC 1).
+"""Rejection sampling of reset positions with minimum separations (SPEC 1).
 
-All worlds and entities are sampled at once. Every round, each point that is too close to a
-point of lower index (or to a fixed point) is redrawn; the lowest-index point never moves, so
-the procedure terminates like sequential placement but runs as a handful of batched rounds.
+``sample_separated`` (any device): all worlds and entities at once. Every round, each point that
+is too close to a point of lower index (or to a fixed point) is redrawn; the lowest-index point
+never moves, so the procedure terminates like sequential placement but runs as batched rounds.
+``sample_separated_sequential`` (CPU): true sequential placement in a compiled kernel, each point
+taking the next of a pool of candidates drawn from the same torch generator; worlds whose pool
+runs out are redrawn. Both keep every required separation; the tests check each.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import torch
 from spacemarl.errors import ConfigError
 
 MAX_ROUNDS = 1000
+# Sequential placement draws count * 1.5 + 4 candidates per world; the few worlds that run out redraw.
 PACKING_DENSITY = math.pi / (2.0 * math.sqrt(3.0))  # hexagonal packing, the densest in the plane
 
 
@@ -61,5 +65,33 @@ def sample_separated(n_worlds: int, count: int, half_width: float, separation: t
             return pts
         todo, bad, sub = todo[world_bad], bad[world_bad], sub[world_bad]
         pts[todo] = torch.where(bad.unsqueeze(-1), draw(todo.numel()), sub)
+    raise ConfigError(f"could not place {count} entities with the required separations in {MAX_ROUNDS} "
+                      "rounds of rejection sampling; use fewer entities or smaller separations")
+
+
+def sample_separated_sequential(n_worlds: int, count: int, half_width: float, separation: torch.Tensor,
+                                generator: torch.Generator, dtype: torch.dtype, device: torch.device,
+                                fixed: torch.Tensor | None = None, fixed_separation: float = 0.0) -> torch.Tensor:
+    """Same contract as :func:`sample_separated`, by sequential placement on CPU (numba kernel)."""
+    from spacemarl.envs.cpu_kernels import place_sequentially
+    out = torch.zeros(n_worlds, count, 2, dtype=dtype)
+    if count == 0 or n_worlds == 0:
+        return out
+    sep2 = (separation.to(dtype) ** 2).contiguous().numpy()
+    fix = fixed.to(dtype).contiguous() if fixed is not None else torch.zeros(n_worlds, 0, 2, dtype=dtype)
+    n_cand = count + count // 2 + 4
+    todo: torch.Tensor | None = None  # None: every world
+    for _ in range(MAX_ROUNDS):
+        k = n_worlds if todo is None else todo.numel()
+        pool = torch.rand(k, n_cand, 2, generator=generator, dtype=dtype)
+        part = out if todo is None else torch.zeros(k, count, 2, dtype=dtype)
+        failed = place_sequentially(pool.numpy(), float(half_width), sep2, (fix if todo is None else fix[todo]).numpy(),
+                                    float(fixed_separation) ** 2, part.numpy())
+        if todo is not None:
+            out[todo] = part
+        if not failed.any():
+            return out.to(device)
+        failed_t = torch.from_numpy(failed)
+        todo = failed_t.nonzero().squeeze(-1) if todo is None else todo[failed_t]
     raise ConfigError(f"could not place {count} entities with the required separations in {MAX_ROUNDS} "
                       "rounds of rejection sampling; use fewer entities or smaller separations")

@@ -17,7 +17,7 @@ from torchrl.envs import EnvBase
 from spacemarl.envs import metrics as M
 from spacemarl.envs.config import EnvConfig
 from spacemarl.envs.dynamics import LinearStep, ground_step, orbit_step
-from spacemarl.envs.sampling import check_packable, sample_separated
+from spacemarl.envs.sampling import check_packable, sample_separated, sample_separated_sequential
 from spacemarl.envs.scenarios import crossing_points
 from spacemarl.envs.tasks import TaskTargets
 from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
@@ -52,8 +52,9 @@ class SatelliteEnv(EnvBase):
         self.n_agents, self.n_landmarks, self.n_obstacles = cfg.n_agents, cfg.n_landmarks, cfg.n_obstacles
         self.n_entities = cfg.n_entities
         self.steps_per_episode = cfg.steps_per_episode
-        self._rng = torch.Generator(device=self.device)
         self.backend = self._choose_backend(cfg.backend)
+        self._rng = torch.Generator(device=self.device)
+        self._sampler = sample_separated_sequential if self.backend == "numba" else sample_separated
         self._build_constants()
         self._check_feasible()
         self._build_specs()
@@ -284,10 +285,10 @@ class SatelliteEnv(EnvBase):
         n, g = self.n_agents, self.n_landmarks
         if cfg.scenario == "crossing":
             return self._with_passive_velocity(self._sample_crossing(m))
-        targets = sample_separated(m, g + self.n_obstacles, cfg.target_spawn_km / L, self._target_sep,
+        targets = self._sampler(m, g + self.n_obstacles, cfg.target_spawn_km / L, self._target_sep,
                                    self._rng, dt, dev)
         obstacles = targets[:, g:]
-        agents = sample_separated(m, n, cfg.agent_spawn_km / L, self._agent_sep, self._rng, dt, dev,
+        agents = self._sampler(m, n, cfg.agent_spawn_km / L, self._agent_sep, self._rng, dt, dev,
                                   fixed=obstacles, fixed_separation=cfg.agent_separation_km / L)
         return self._with_passive_velocity(torch.cat([agents, targets], 1))
 
@@ -303,7 +304,7 @@ class SatelliteEnv(EnvBase):
         cfg, L, dt, dev = self.cfg, self.units.length_km, self.dtype, self.device
         starts, goals = crossing_points(m, self._rng, dt, dev, L)
         k = self.n_obstacles
-        obstacles = sample_separated(m, k, cfg.target_spawn_km / L, torch.zeros(k, k, dtype=dt), self._rng, dt, dev,
+        obstacles = self._sampler(m, k, cfg.target_spawn_km / L, torch.zeros(k, k, dtype=dt), self._rng, dt, dev,
                                      fixed=torch.cat([starts, goals], 1),
                                      fixed_separation=cfg.agent_separation_km / L)
         return torch.cat([starts, goals, obstacles], 1)
