@@ -2,7 +2,7 @@
 
 Prints env-steps/s and agent-steps/s for B in {64, 1024, 4096}, N in {3, 10}, M = 3,
 info_mode=graph, torch threads 1 and 2, and a raw-torch CW kernel (state @ Phi^T + burn) beside it.
-Usage: python benchmarks/env_throughput.py [--quick]
+Usage: python benchmarks/env_throughput.py [--quick] [--backend auto|numba|torch]
 """
 from __future__ import annotations
 
@@ -12,11 +12,13 @@ import time
 import torch
 
 from spacemarl.envs import make_env
+from spacemarl.envs.config import BACKENDS
 from spacemarl.utils.allocator import tune_allocator
 
 
-def time_env(b: int, n: int, steps: int, info_mode: str = "graph") -> float:
-    env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=b, info_mode=info_mode, seed=0)
+def time_env(b: int, n: int, steps: int, backend: str, info_mode: str = "graph") -> float:
+    env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=b, info_mode=info_mode, seed=0,
+                   backend=backend)
     gen = torch.Generator().manual_seed(0)
     actions = torch.randint(0, 5, (16, b, n), generator=gen)
     td = env.reset()
@@ -45,18 +47,20 @@ def time_raw_kernel(b: int, n: int, steps: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer steps (a rough number)")
+    ap.add_argument("--backend", default="auto", choices=BACKENDS, help="env step implementation")
     ap.add_argument("--no-tune-malloc", action="store_true", help="keep glibc's default allocator settings")
     args = ap.parse_args()
     tuned = False if args.no_tune_malloc else tune_allocator()
     print(f"allocator tuned: {tuned}")
-    print(f"torch {torch.__version__}, info_mode=graph, M=3, cw rendezvous")
+    backend = make_env(num_envs=1, backend=args.backend).backend
+    print(f"torch {torch.__version__}, backend {backend}, info_mode=graph, M=3, cw rendezvous")
     print(f"{'threads':>7} {'B':>5} {'N':>3} {'env-steps/s':>12} {'agent-steps/s':>14} {'raw CW kernel':>14}")
     for threads in (1, 2):
         torch.set_num_threads(threads)
         for n in (3, 10):
             for b in (64, 1024, 4096):
                 steps = max(50, int((300 if args.quick else 1500) * 64 / max(b, 64) ** 0.7))
-                rate = time_env(b, n, steps)
+                rate = time_env(b, n, steps, args.backend)
                 raw = time_raw_kernel(b, n, steps)
                 print(f"{threads:>7} {b:>5} {n:>3} {rate:>12.3g} {rate * n:>14.3g} {raw:>14.3g}", flush=True)
 

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from spacemarl.envs import make_env
+from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS
 from spacemarl.envs.sampling import sample_separated, sample_separated_sequential
 from spacemarl.errors import ConfigError
 
@@ -60,8 +61,7 @@ def _run_episodes(episodes: int = 2, **kw) -> None:
 
 
 @pytest.mark.parametrize("dynamics,task,info_mode",
-                         list(itertools.product(("ground", "cw", "cw_j2"), ("rendezvous", "cluster", "trailing"),
-                                                ("local", "global", "graph"))))
+                         list(itertools.product(DYNAMICS, TASKS, INFO_MODES)))
 def test_backends_agree(dynamics, task, info_mode):
     _run_episodes(dynamics=dynamics, task=task, info_mode=info_mode, n_agents=3, n_obstacles=2)
 
