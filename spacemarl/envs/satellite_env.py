@@ -158,22 +158,26 @@ class SatelliteEnv(EnvBase):
 
     def _allocate_state(self) -> None:
         b, n, e, dev, dt = self.batch_size[0], self.n_agents, self.n_entities, self.device, self.dtype
-        # The state and the geometry are kept batch-last ([E, 4, B], [N, E, B], ...) so that
-        # broadcasting runs over contiguous batch rows: on CPU about 10x faster than batch-first
-        # tensors whose inner dimensions are 2 or 6 wide. Outputs are transposed to batch-first once.
-        # Buffers are batch-first (the fused kernels' layout); the torch path works on batch-last views.
+        # Buffers are batch-first (the fused kernels' layout). The torch path works on batch-last
+        # views ([E, 4, B], [N, E, B], ...) so that broadcasting runs over contiguous batch rows, and
+        # transposes its outputs to batch-first once.
         self._state = torch.zeros(b, e, 4, dtype=dt, device=dev)
         self.t = torch.zeros(b, dtype=torch.long, device=dev)
         self.acc = torch.zeros(b, n, M.N_CHANNELS, dtype=dt, device=dev)
         self.comm_edges = torch.zeros(b, dtype=dt, device=dev)
         self._prev_contact = torch.zeros(b, n, e, dtype=torch.bool, device=dev)
-        self._goal_pos = torch.zeros(b, n, 2, dtype=dt, device=dev)
+        # rendezvous goals are the landmarks themselves (a view); formation goals are matched each step
+        g = self.n_landmarks
+        self._goal_pos = self._state[:, n:n + g, :2] if self.cfg.task == "rendezvous" else \
+            torch.zeros(b, n, 2, dtype=dt, device=dev)
         self.edge_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)
         self.rel_t = torch.zeros(n, e, 2, b, dtype=dt, device=dev)  # entity j relative to agent i
         self.dist_t = torch.zeros(n, e, b, dtype=dt, device=dev)
         self._node_type = self._types.view(1, 1, e).expand(b, n, e)
         self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
-        self._traj: list[torch.Tensor] = []  # world 0's entity positions [E, 2] per step, for render_episode
+        # world 0's entity positions [E, 2] per step of the current episode, for render_episode
+        self._traj = torch.zeros(self.steps_per_episode + 1, e, 2, dtype=dt, device=dev)
+        self._traj_len = [0]  # a list, so that updating it skips nn.Module.__setattr__
 
     # ------------------------------------------------------------------ TorchRL API
     def _set_seed(self, seed: int | None) -> None:
@@ -202,7 +206,7 @@ class SatelliteEnv(EnvBase):
                 self.comm_edges[idx] = 0
                 self._prev_contact[idx] = False
             if idx is None or bool((idx == 0).any()):
-                self._traj = []
+                self._traj_len[0] = 0
         out, _ = self._observe()
         if m > 0 and (idx is None or bool((idx == 0).any())):
             self._record_world0(out)
@@ -236,18 +240,17 @@ class SatelliteEnv(EnvBase):
     def _step_fused(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor]:
         """One step through the numba kernels: (output dict, reward [B, N, 1], at_goal [B, N])."""
         self._fused.advance(action)
-        self.t += 1
+        self.t.add_(1)  # in place: assigning attributes of an nn.Module is slow
         agents, _, reward, at_goal = self._fused.observe(self._formation_goals(), self._noise(), True, action)
         return {"agents": TensorDict._new_unsafe(agents, batch_size=torch.Size((self.batch_size[0], self.n_agents)),
                                                  device=self.device)}, reward, at_goal
 
     def _formation_goals(self) -> torch.Tensor | None:
         """Matched formation targets [B, N, 2] (None for rendezvous, whose goals are the landmarks)."""
-        n, g = self.n_agents, self.n_landmarks
         if self.cfg.task == "rendezvous":
-            self._goal_pos = self._state[:, n:n + g, :2]
             return None
-        self._goal_pos = self.targets.goals(self._state[:, n:n + g, :2], self._state[:, :n, :2])
+        n, g = self.n_agents, self.n_landmarks
+        self._goal_pos.copy_(self.targets.goals(self._state[:, n:n + g, :2], self._state[:, :n, :2]))
         return self._goal_pos
 
     def _noise(self) -> torch.Tensor | None:
@@ -268,7 +271,7 @@ class SatelliteEnv(EnvBase):
         st[:n] = torch.matmul(self._phi, st[:n]).add_(inc_t)
         if self._passive is not None:
             st[self._passive] = torch.matmul(self._phi, st[self._passive])
-        self.t += 1
+        self.t.add_(1)  # in place: assigning attributes of an nn.Module is slow
         out, goal_dist = self._observe()
         contact_t = (self.dist_t < self.collision_dist) & self._collide_mask
         n_coll = contact_t.sum(1).T.to(self.dtype)
@@ -405,12 +408,14 @@ class SatelliteEnv(EnvBase):
         channels[M.COLL_STEPS], channels[M.COLL_EVENTS] = n_coll, new_contacts
         channels[M.BURNS], channels[M.DISTANCE] = (action > 0).to(dt), step_len
         channels[M.REWARD], channels[M.CONNECTED] = reward, edge_t.any(1).T.to(dt)
-        self.acc += torch.stack(channels, -1)
-        self.comm_edges += (edge_t & self._agent_agent).sum((0, 1)).to(dt)
+        self.acc.add_(torch.stack(channels, -1))
+        self.comm_edges.add_((edge_t & self._agent_agent).sum((0, 1)).to(dt))
 
     def _record_world0(self, out: dict) -> None:
-        if len(self._traj) <= self.steps_per_episode:
-            self._traj.append(self._state[0, :, :2].clone())
+        k = self._traj_len[0]
+        if k <= self.steps_per_episode:
+            self._traj[k].copy_(self._state[0, :, :2])
+            self._traj_len[0] = k + 1
 
     # ------------------------------------------------------------------ user helpers
     def physical_state(self) -> dict[str, torch.Tensor]:
@@ -438,7 +443,7 @@ class SatelliteEnv(EnvBase):
         if obstacle_vel is not None:
             self.state[:, n + g:, 2:] = conv(obstacle_vel, v)
         out, _ = self._observe()
-        self._traj = []
+        self._traj_len[0] = 0
         self._record_world0(out)
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
@@ -447,7 +452,7 @@ class SatelliteEnv(EnvBase):
         from spacemarl.envs.render import render_trajectory
         if world != 0:
             raise ValueError(f"world={world}: only world 0 is recorded; valid: 0")
-        traj = torch.stack(self._traj).cpu() * self.units.length_km
+        traj = self._traj[:self._traj_len[0]].cpu() * self.units.length_km
         d = (traj.unsqueeze(1) - traj[:, :self.n_agents].unsqueeze(2)).norm(dim=-1)  # [T, N, E]
         edges = (d > 0) & (d < self.cfg.sensing_radius_km)
         return render_trajectory(path, traj, edges, self.n_agents, self.n_landmarks,
