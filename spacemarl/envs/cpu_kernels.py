@@ -90,12 +90,14 @@ def advance_parallel(state, phi, burn, gamma, action, n, p0, p1, contact_force, 
 
 @_jit
 def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
-                   obs, feat, edge, edist, goal_dist,
+                   obs, feat, edge, edist,
                    score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                    collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                   distance_clip, team, reward, at_goal, scratch):
-    """Observations of worlds lo..hi-1; with ``score``, also contacts, rewards and episode accumulators."""
+                   distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
+    """Observations of worlds lo..hi-1; with ``score``, also contacts, rewards, episode accumulators and
+    done flags (returns how many worlds are done)."""
     e = state.shape[1]
+    n_done = 0
     graph = info_mode == INFO_GRAPH
     noisy = noise.shape[0] > 0
     for b in range(lo, hi):
@@ -159,8 +161,6 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
                 scratch[b, i, 3] = contacts
                 acc[b, i, COLL_EVENTS] += new_contacts
                 acc[b, i, CONNECTED] += connected
-        for i in range(n):
-            goal_dist[b, i] = scratch[b, i, 2]
         if not score:
             continue
         comm[b] += comm_b
@@ -194,43 +194,50 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
             acc[b, i, REWARD] += scratch[b, i, 4]
         for i in range(n):
             reward[b, i, 0] = total if team else scratch[b, i, 4]
+        finished = t[b] >= steps_per_episode
+        done[b, 0] = finished
+        n_done += finished
+    return n_done
 
 
 @_jit
 def observe_serial(state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
-                   obs, feat, edge, edist, goal_dist,
+                   obs, feat, edge, edist,
                    score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                    collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                   distance_clip, team, reward, at_goal, scratch):
-    _observe_worlds(0, state.shape[0], state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep,
-                    rho, obs, feat, edge, edist, goal_dist,
-                    score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
-                    collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
-                    collision_penalty, distance_clip, team, reward, at_goal, scratch)
+                   distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
+    return _observe_worlds(0, state.shape[0], state, goals, goals_from_landmarks, n, noise, sigma, info_mode,
+                           goal_keep, rho, obs, feat, edge, edist,
+                           score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                           collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
+                           collision_penalty, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch)
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
 def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
-                     obs, feat, edge, edist, goal_dist,
+                     obs, feat, edge, edist,
                      score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                      collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                     distance_clip, team, reward, at_goal, scratch):
+                     distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
     n_worlds = state.shape[0]
     chunk = (n_worlds + CHUNKS - 1) // CHUNKS
+    n_done = 0
     for c in nb.prange(CHUNKS):
-        _observe_worlds(c * chunk, min(n_worlds, (c + 1) * chunk), state, goals, goals_from_landmarks, n, noise,
-                        sigma, info_mode, goal_keep, rho, obs, feat, edge, edist, goal_dist,
-                        score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
-                        collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
-                        collision_penalty, distance_clip, team, reward, at_goal, scratch)
+        n_done += _observe_worlds(c * chunk, min(n_worlds, (c + 1) * chunk), state, goals, goals_from_landmarks, n,
+                                  noise, sigma, info_mode, goal_keep, rho, obs, feat, edge, edist,
+                                  score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                                  collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
+                                  collision_penalty, distance_clip, team, reward, at_goal, steps_per_episode, done,
+                                  scratch)
+    return n_done
 
 
 @_jit
 def place_sequentially(pool, half_width, separation2, fixed, fixed_separation2, out):
     """Sequential rejection placement: point k takes the next pool candidate that keeps its separations.
 
-    pool [W, P, 2] U(0, 1) draws, in order, scaled to candidates in U(-half_width, half_width)^2; separation2 [K, K] squared minimum distances (used for
-    j < k; 0 means none); fixed [W, F, 2] points every new point keeps ``fixed_separation2`` from.
+    pool [W, P, 2] U(0, 1) draws, in order, scaled to candidates in U(-half_width, half_width)^2;
+    separation2 [K, K] squared minimum distances (used for j < k; 0 means none); fixed [W, F, 2] points every new point keeps ``fixed_separation2`` from.
     Writes out [W, K, 2]; returns a [W] flag of worlds whose pool ran out (to be redrawn).
     """
     n_worlds, n_cand = pool.shape[0], pool.shape[1]

@@ -6,7 +6,10 @@ so the env's tensors stay the one source of truth.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
+import numpy as np
 import torch
 
 from spacemarl.envs import cpu_kernels as K
@@ -14,6 +17,15 @@ from spacemarl.envs.config import INFO_MODES, REWARD_VARIANTS
 
 # Worlds per call from which the multi-threaded kernels beat the serial ones (measured on 2 cores).
 PARALLEL_MIN_WORLDS = 256
+
+
+class Scored(NamedTuple):
+    """What a step adds to an observation: reward [B, N, 1], at_goal [B, N], done [B, 1], done count."""
+
+    reward: torch.Tensor
+    at_goal: torch.Tensor
+    done: torch.Tensor
+    n_done: int
 
 
 class FusedStepper:
@@ -48,7 +60,17 @@ class FusedStepper:
         self.comm = env.comm_edges.numpy()
         self.prev_contact = env._prev_contact.numpy()
         self.step_len = torch.zeros(b, n, dtype=dt).numpy()
-        self.scratch = torch.zeros(b, n, 8, dtype=dt).numpy()
+        scratch = torch.zeros(b, n, 8, dtype=dt)  # per-agent working values; [..., 2]: distance to goal
+        self.scratch, self.goal_dist = scratch.numpy(), scratch[..., 2]
+        self.at_goal_t = torch.zeros(b, n, dtype=torch.bool)
+        self.at_goal = self.at_goal_t.numpy()
+        self.no_action = torch.zeros(0, n, dtype=torch.long).numpy()
+        self.np_dtype = self.state.dtype
+        # scalars in the state's dtype, so the kernels compute in one precision
+        self.rho, self.collision_dist, self.goal_radius = (self.np_dtype.type(x) for x in
+                                                            (env.rho, env.collision_dist, env.goal_radius))
+        self.goal_bonus, self.collision_penalty = float(cfg.goal_bonus), float(cfg.collision_penalty)
+        self.distance_clip = cfg.distance_clip_km / env.units.length_km
         self._empty_graph = (torch.zeros(0, n, e, 6, dtype=dt).numpy(), torch.zeros(0, n, e, dtype=torch.bool).numpy(),
                              torch.zeros(0, n, e, dtype=dt).numpy())
 
@@ -63,37 +85,38 @@ class FusedStepper:
         """Step the dynamics of every world in place (agents burn ``action`` [B, N])."""
         env, fn = self.env, K.advance_parallel if self._parallel() else K.advance_serial
         fn(self.state, self.phi, self.burn, self.gamma, action.contiguous().numpy(), self.n, self.passive[0],
-           self.passive[1], self.contact_force, env.cfg.contact_margin, self.collide, env.collision_dist,
+           self.passive[1], self.contact_force, env.cfg.contact_margin, self.collide, self.collision_dist,
            self.step_len, self.scratch)
 
     def observe(self, goals: torch.Tensor | None, noise: torch.Tensor | None, score: bool,
-                action: torch.Tensor | None = None) -> tuple[dict, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """Fresh observation tensors; with ``score``, also the reward [B, N, 1] and at-goal flags [B, N].
+                action: torch.Tensor | None = None) -> tuple[dict, torch.Tensor, Scored | None]:
+        """Fresh observation tensors; with ``score`` (a step), also rewards, accumulators and done flags.
 
-        Returns (agents dict, goal distance [B, N], reward, at_goal).
+        Returns (agents dict, goal distance [B, N], Scored or None); the goal distance and at-goal
+        flags are views of reused buffers, valid until the next call.
         """
-        env, b, n, e, dt = self.env, self.b, self.n, self.e, self.env.dtype
-        obs = torch.empty(b, n, self.obs_dim, dtype=dt)
-        goal_dist = torch.empty(b, n, dtype=dt)
-        agents = {"observation": obs}
+        env, b, n, e, dt = self.env, self.b, self.n, self.e, self.np_dtype
+        # numpy allocation + torch.from_numpy: a third of the cost of torch.empty + .numpy()
+        obs = np.empty((b, n, self.obs_dim), dt)
+        agents = {"observation": torch.from_numpy(obs)}
         if self.graph:
-            feat = torch.empty(b, n, e, 6, dtype=dt)
-            edge = torch.empty(b, n, e, dtype=torch.bool)
-            edist = torch.empty(b, n, e, dtype=dt)
-            agents.update(node_features=feat, node_type=env._node_type, edge_mask=edge, edge_dist=edist)
-            graph_np = (feat.numpy(), edge.numpy(), edist.numpy())
+            graph_np = (np.empty((b, n, e, 6), dt), np.empty((b, n, e), np.bool_), np.empty((b, n, e), dt))
+            agents.update(node_features=torch.from_numpy(graph_np[0]), node_type=env._node_type,
+                          edge_mask=torch.from_numpy(graph_np[1]), edge_dist=torch.from_numpy(graph_np[2]))
         else:
             graph_np = self._empty_graph
-        reward = torch.empty(b, n, 1, dtype=dt) if score else torch.empty(0, n, 1, dtype=dt)
-        at_goal = torch.empty(b, n, dtype=torch.bool) if score else torch.empty(0, n, dtype=torch.bool)
-        act = action.contiguous().numpy() if action is not None else self.t.reshape(-1, 1)[:0]
-        fn = K.observe_parallel if self._parallel() else K.observe_serial
-        fn(self.state, self.no_goals if goals is None else goals.contiguous().numpy(), goals is None, n,
-           self.no_noise if noise is None else noise.contiguous().numpy(), self.sigma, self.info_mode,
-           self.goal_keep, env.rho, obs.numpy(), *graph_np, goal_dist.numpy(),
-           score, self.t, self.acc, self.comm, self.prev_contact, self.collide, self.agent_agent,
-           act, self.step_len, env.collision_dist, env.goal_radius, self.rendezvous, self.reward_variant,
-           float(env.cfg.goal_bonus), float(env.cfg.collision_penalty),
-           env.cfg.distance_clip_km / env.units.length_km, self.team, reward.numpy(), at_goal.numpy(),
-           self.scratch)
-        return agents, goal_dist, (reward if score else None), (at_goal if score else None)
+        reward = np.empty((b, n, 1) if score else (0, n, 1), dt)
+        done = np.empty((b, 1) if score else (0, 1), np.bool_)
+        act = action.contiguous().numpy() if action is not None else self.no_action
+        kernel = K.observe_parallel if self._parallel() else K.observe_serial
+        n_done = kernel(self.state, self.no_goals if goals is None else goals.contiguous().numpy(), goals is None, n,
+                        self.no_noise if noise is None else noise.contiguous().numpy(), self.sigma, self.info_mode,
+                        self.goal_keep, self.rho, obs, *graph_np,
+                        score, self.t, self.acc, self.comm, self.prev_contact, self.collide, self.agent_agent,
+                        act, self.step_len, self.collision_dist, self.goal_radius, self.rendezvous,
+                        self.reward_variant, self.goal_bonus, self.collision_penalty, self.distance_clip, self.team,
+                        reward, self.at_goal, env.steps_per_episode, done, self.scratch)
+        if not score:
+            return agents, self.goal_dist, None
+        return agents, self.goal_dist, Scored(torch.from_numpy(reward), self.at_goal_t, torch.from_numpy(done),
+                                              int(n_done))

@@ -177,6 +177,8 @@ class SatelliteEnv(EnvBase):
         self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
         # world 0's entity positions [E, 2] per step of the current episode, for render_episode
         self._traj = torch.zeros(self.steps_per_episode + 1, e, 2, dtype=dt, device=dev)
+        self._traj_rows = self._traj.unbind(0)  # views made once: recording is then a single copy
+        self._world0_pos = self._state[0, :, :2]
         self._traj_len = [0]  # a list, so that updating it skips nn.Module.__setattr__
 
     # ------------------------------------------------------------------ TorchRL API
@@ -207,13 +209,20 @@ class SatelliteEnv(EnvBase):
                 self._prev_contact[idx] = False
             if idx is None or bool((idx == 0).any()):
                 self._traj_len[0] = 0
-        out, _ = self._observe()
+        agents, _ = self._observe()
         if m > 0 and (idx is None or bool((idx == 0).any())):
-            self._record_world0(out)
-        out["episode_metrics"] = self._no_metrics.clone()
+            self._record_world0()
         false = torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device)
-        out["done"], out["terminated"], out["truncated"] = false, false.clone(), false.clone()
-        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+        return self._pack(agents, self._no_metrics.clone(), false, false.clone(), false.clone())
+
+    def _pack(self, agents: dict, episode_metrics: torch.Tensor, done: torch.Tensor, terminated: torch.Tensor,
+              truncated: torch.Tensor) -> TensorDictBase:
+        """The output TensorDict (built without validation: every tensor already has its spec's shape)."""
+        agents_td = TensorDict._new_unsafe(agents, batch_size=torch.Size((self.batch_size[0], self.n_agents)),
+                                           device=self.device)
+        return TensorDict._new_unsafe({"agents": agents_td, "episode_metrics": episode_metrics, "done": done,
+                                       "terminated": terminated, "truncated": truncated},
+                                      batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(("agents", "action"))
@@ -221,29 +230,27 @@ class SatelliteEnv(EnvBase):
             action = action.argmax(-1)
         action = action.to(torch.long)
         if self._fused is not None:
-            out, reward, at_goal = self._step_fused(action)
+            agents, reward, at_goal, done, any_done = self._step_fused(action)
         else:
-            out, reward, at_goal = self._step_torch(action)
-        n = self.n_agents
-        done = (self.t >= self.steps_per_episode).unsqueeze(-1)
-        if bool(done.any()):
+            agents, reward, at_goal = self._step_torch(action)
+            done = (self.t >= self.steps_per_episode).unsqueeze(-1)
+            any_done = bool(done.any())
+        agents["reward"] = reward
+        if any_done:
             em = M.episode_metrics(self.acc, self.comm_edges, at_goal, self.steps_per_episode,
                                    self.delta_v_per_burn_mps, self.units.length_km * 1e3)
-            out["episode_metrics"] = torch.where(done, em, 0.0)
+            metrics = torch.where(done, em, 0.0)
         else:
-            out["episode_metrics"] = self._no_metrics.clone()
-        out["agents"]["reward"] = reward
-        out["done"], out["terminated"], out["truncated"] = done, torch.zeros_like(done), done
-        self._record_world0(out)
-        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+            metrics = self._no_metrics.clone()
+        self._record_world0()
+        return self._pack(agents, metrics, done, torch.zeros_like(done), done)
 
-    def _step_fused(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor]:
-        """One step through the numba kernels: (output dict, reward [B, N, 1], at_goal [B, N])."""
+    def _step_fused(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor, bool]:
+        """One step through the numba kernels: (agent outputs, reward, at_goal, done, any done)."""
         self._fused.advance(action)
         self.t.add_(1)  # in place: assigning attributes of an nn.Module is slow
-        agents, _, reward, at_goal = self._fused.observe(self._formation_goals(), self._noise(), True, action)
-        return {"agents": TensorDict._new_unsafe(agents, batch_size=torch.Size((self.batch_size[0], self.n_agents)),
-                                                 device=self.device)}, reward, at_goal
+        agents, _, sc = self._fused.observe(self._formation_goals(), self._noise(), True, action)
+        return agents, sc.reward, sc.at_goal, sc.done, sc.n_done > 0
 
     def _formation_goals(self) -> torch.Tensor | None:
         """Matched formation targets [B, N, 2] (None for rendezvous, whose goals are the landmarks)."""
@@ -272,14 +279,14 @@ class SatelliteEnv(EnvBase):
         if self._passive is not None:
             st[self._passive] = torch.matmul(self._phi, st[self._passive])
         self.t.add_(1)  # in place: assigning attributes of an nn.Module is slow
-        out, goal_dist = self._observe()
+        agents, goal_dist = self._observe()
         contact_t = (self.dist_t < self.collision_dist) & self._collide_mask
         n_coll = contact_t.sum(1).T.to(self.dtype)
         at_goal = goal_dist < self.goal_radius
         reward = self._reward(goal_dist, at_goal, n_coll)
         self._accumulate(action, old_pos_t, at_goal, contact_t, n_coll, reward)
         team = reward.sum(-1, keepdim=True).expand(-1, n) if self.cfg.reward_sharing == "team" else reward
-        return out, team.unsqueeze(-1).contiguous(), at_goal
+        return agents, team.unsqueeze(-1).contiguous(), at_goal
 
     # ------------------------------------------------------------------ mechanics
     def _sample_worlds(self, m: int) -> torch.Tensor:
@@ -321,12 +328,10 @@ class SatelliteEnv(EnvBase):
         return -(mag.unsqueeze(2) * self.rel_t).sum(1)
 
     def _observe(self) -> tuple[dict, torch.Tensor]:
-        """Observation tensors of the current state, and each agent's true distance to its goal [B, N]."""
+        """The agents' observation tensors of the current state, and their true goal distances [B, N]."""
         if self._fused is not None:
-            agents, goal_dist, _, _ = self._fused.observe(self._formation_goals(), self._noise(), False)
-            b = self.batch_size[0]
-            return {"agents": TensorDict._new_unsafe(agents, batch_size=torch.Size((b, self.n_agents)),
-                                                     device=self.device)}, goal_dist
+            agents, goal_dist, _ = self._fused.observe(self._formation_goals(), self._noise(), False)
+            return agents, goal_dist
         n, e, b, st = self.n_agents, self.n_entities, self.batch_size[0], self.state_t
         pos_t = st[:, :2]
         goal_f = self._formation_goals()
@@ -361,8 +366,7 @@ class SatelliteEnv(EnvBase):
             agents["edge_dist"] = _batch_first(self.dist_t, (b, n, e))
         obs_t = torch.cat(parts, 1)
         agents["observation"] = _batch_first(obs_t, (b, n, obs_t.shape[1]))
-        agents_td = TensorDict._new_unsafe(agents, batch_size=torch.Size((b, n)), device=self.device)
-        return {"agents": agents_td}, goal_dist
+        return agents, goal_dist
 
     @property
     def state(self) -> torch.Tensor:
@@ -411,10 +415,10 @@ class SatelliteEnv(EnvBase):
         self.acc.add_(torch.stack(channels, -1))
         self.comm_edges.add_((edge_t & self._agent_agent).sum((0, 1)).to(dt))
 
-    def _record_world0(self, out: dict) -> None:
+    def _record_world0(self) -> None:
         k = self._traj_len[0]
         if k <= self.steps_per_episode:
-            self._traj[k].copy_(self._state[0, :, :2])
+            self._traj_rows[k].copy_(self._world0_pos)
             self._traj_len[0] = k + 1
 
     # ------------------------------------------------------------------ user helpers
@@ -442,10 +446,11 @@ class SatelliteEnv(EnvBase):
             self.state[:, n + g:, :2] = conv(obstacle_pos, L)
         if obstacle_vel is not None:
             self.state[:, n + g:, 2:] = conv(obstacle_vel, v)
-        out, _ = self._observe()
+        agents, _ = self._observe()
         self._traj_len[0] = 0
-        self._record_world0(out)
-        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+        self._record_world0()
+        false = torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device)
+        return self._pack(agents, self._no_metrics.clone(), false, false.clone(), false.clone())
 
     def render_episode(self, path: str, world: int = 0) -> str:
         """Write world 0's episode so far as a PNG (or a GIF when ``path`` ends in .gif)."""
