@@ -3,7 +3,7 @@
 They compute exactly what the torch reference path in ``satellite_env.py`` computes (the tests run
 both backends side by side), but write every output straight into its batch-first tensor instead of
 building ~40 intermediate tensors. Each kernel has a serial and a ``prange`` (multi-threaded) entry
-point over the same per-world function; all arrays are batch-first and C-contiguous:
+point over the same function of a block of worlds; all arrays are batch-first and C-contiguous:
 
     state [B, E, 4]  (x, y, vx, vy) of agents, then landmarks, then obstacles
     goals [B, N, 2]  each agent's goal (only read when ``goals_from_landmarks`` is False)
@@ -15,11 +15,12 @@ import math
 import numba as nb
 import numpy as np
 
-# accumulator channels, as in spacemarl.envs.metrics
-REACHED, FIRST_ARRIVAL, COLL_STEPS, COLL_EVENTS, BURNS, DISTANCE, REWARD, CONNECTED = range(8)
-# info modes and reward variants as integers
-INFO_LOCAL, INFO_GLOBAL, INFO_GRAPH = range(3)
-REWARD_REPEATED, REWARD_PIECEWISE, REWARD_SINGLE = range(3)
+from spacemarl.envs.config import INFO_MODES, REWARD_VARIANTS
+from spacemarl.envs.metrics import BURNS, COLL_EVENTS, COLL_STEPS, CONNECTED, DISTANCE, FIRST_ARRIVAL, REACHED, REWARD
+
+# info modes and reward variants enter the kernels as their index in the config's tuples
+INFO_GLOBAL, INFO_GRAPH = INFO_MODES.index("global"), INFO_MODES.index("graph")
+REWARD_REPEATED, REWARD_PIECEWISE = REWARD_VARIANTS.index("repeated"), REWARD_VARIANTS.index("piecewise")
 # Work items of the multi-threaded kernels: contiguous blocks of worlds (a few per thread).
 CHUNKS = 16
 

@@ -138,3 +138,34 @@ def test_samplers_place_sequentially(sampler):
     free = (u - first[corner].unsqueeze(1)).norm(dim=-1) >= 0.5
     expected = ((u > 0.5).all(-1) & free).double().sum(1) / free.double().sum(1)
     assert abs(float(in_corner) - float(expected.mean())) < 0.01
+
+
+def test_multithreaded_kernels_agree_with_reference():
+    """From PARALLEL_MIN_WORLDS worlds and 2 torch threads, the prange kernels run; same results."""
+    from spacemarl.envs.fused import PARALLEL_MIN_WORLDS
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        b = PARALLEL_MIN_WORLDS + 37  # blocks of unequal size
+        fused = make_env(num_envs=b, seed=0, dtype=torch.float64, backend="numba", n_agents=4,
+                         noise_sigma=[0.01, 0.02])
+        ref = make_env(num_envs=b, seed=0, dtype=torch.float64, backend="torch", n_agents=4,
+                       noise_sigma=[0.01, 0.02])
+        assert fused._fused._parallel()
+        fused.reset()
+        ref.reset()
+        ref.state.copy_(fused.state)
+        fused.set_seed(5)
+        ref.set_seed(5)  # same noise draws from here on
+        td_f = fused.set_physical_state(agent_pos=fused.physical_state()["agent_pos"])
+        td_r = ref.set_physical_state(agent_pos=fused.physical_state()["agent_pos"])
+        gen = torch.Generator().manual_seed(2)
+        for step in range(fused.steps_per_episode):
+            a = torch.randint(0, 5, (b, 4), generator=gen)
+            td_f.set(("agents", "action"), a)
+            td_r.set(("agents", "action"), a)
+            td_f, td_r = fused.step(td_f)["next"], ref.step(td_r)["next"]
+            _assert_same(td_f, td_r, f"parallel step {step}")
+        assert bool(td_f["done"].all())
+    finally:
+        torch.set_num_threads(threads)
