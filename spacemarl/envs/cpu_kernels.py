@@ -106,7 +106,7 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
         for i in range(n):
             scratch[b, i, 0] = state[b, n + i, 0] if goals_from_landmarks else goals[b, i, 0]
             scratch[b, i, 1] = state[b, n + i, 1] if goals_from_landmarks else goals[b, i, 1]
-        comm_b = 0.0
+        comm_b = 0
         for i in range(n):
             px, py, vx, vy = state[b, i, 0], state[b, i, 1], state[b, i, 2], state[b, i, 3]
             ox, oy, ovx, ovy = px, py, vx, vy  # the agent's own state as it observes it
@@ -131,8 +131,8 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
                         obs[b, i, col] = state[b, j, 0] - ox
                         obs[b, i, col + 1] = state[b, j, 1] - oy
                         col += 2
-            contacts = 0.0
-            new_contacts = 0.0
+            contacts = 0  # integer counters: no float dependency chain through the loop
+            new_contacts = 0
             connected = False
             for j in range(e):
                 sx, sy = state[b, j, 0], state[b, j, 1]

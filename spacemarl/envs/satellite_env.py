@@ -22,6 +22,7 @@ from spacemarl.envs.scenarios import crossing_points
 from spacemarl.envs.tasks import TaskTargets
 from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
 from spacemarl.errors import ConfigError
+from spacemarl.utils.allocator import tune_allocator
 
 AGENT, GOAL, OBSTACLE, NOISE_AGENT = range(4)
 ENTITY_TYPES = ("agent", "goal", "obstacle", "noise_agent")
@@ -63,6 +64,8 @@ class SatelliteEnv(EnvBase):
         if self.backend == "numba":
             from spacemarl.envs.fused import FusedStepper
             self._fused = FusedStepper(self)
+        if self.device.type == "cpu":
+            tune_allocator()  # each step hands out fresh multi-MB outputs: keep freed blocks for reuse
         self.set_seed(0 if seed is None else seed)
 
     def _choose_backend(self, backend: str) -> str:
