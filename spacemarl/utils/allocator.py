@@ -3,7 +3,8 @@
 Every env step hands out fresh multi-MB observation tensors. With glibc's default settings such
 blocks are mmap-ed and returned to the OS when freed, so each step pays ~1 page fault per 4 KiB
 (measured: a 2.6 MB transpose takes 1.6 ms instead of 0.5 ms). Raising the mmap and trim
-thresholds keeps freed blocks in the heap for reuse. Opt out with SPACEMARL_TUNE_MALLOC=0.
+thresholds keeps freed blocks in the heap for reuse. CPU environments apply it when built;
+opt out with SPACEMARL_TUNE_MALLOC=0.
 """
 from __future__ import annotations
 
