@@ -16,6 +16,17 @@ from spacemarl.envs.config import BACKENDS
 from spacemarl.utils.allocator import tune_allocator
 
 
+# Issue 2's floors on the 2-core development CPU, env-steps/s per (B, N)
+FLOORS = {(4096, 3): 2.0e6, (4096, 10): 0.5e6, (64, 3): 2.5e5}
+
+
+def floor_check(b: int, n: int, rate: float) -> str:
+    floor = FLOORS.get((b, n))
+    if floor is None:
+        return ""
+    return f"{'met' if rate >= floor else 'BELOW'} (floor {floor:.3g})"
+
+
 def time_env(b: int, n: int, steps: int, backend: str, info_mode: str = "graph") -> float:
     env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=b, info_mode=info_mode, seed=0,
                    backend=backend)
@@ -54,7 +65,7 @@ def main() -> None:
     print(f"allocator tuned: {tuned}")
     backend = make_env(num_envs=1, backend=args.backend).backend
     print(f"torch {torch.__version__}, backend {backend}, info_mode=graph, M=3, cw rendezvous")
-    print(f"{'threads':>7} {'B':>5} {'N':>3} {'env-steps/s':>12} {'agent-steps/s':>14} {'raw CW kernel':>14}")
+    print(f"{'threads':>7} {'B':>5} {'N':>3} {'env-steps/s':>12} {'agent-steps/s':>14} {'raw CW kernel':>14}  floor")
     for threads in (1, 2):
         torch.set_num_threads(threads)
         for n in (3, 10):
@@ -62,7 +73,8 @@ def main() -> None:
                 steps = max(50, int((300 if args.quick else 1500) * 64 / max(b, 64) ** 0.7))
                 rate = time_env(b, n, steps, args.backend)
                 raw = time_raw_kernel(b, n, steps)
-                print(f"{threads:>7} {b:>5} {n:>3} {rate:>12.3g} {rate * n:>14.3g} {raw:>14.3g}", flush=True)
+                print(f"{threads:>7} {b:>5} {n:>3} {rate:>12.3g} {rate * n:>14.3g} {raw:>14.3g}  "
+                      f"{floor_check(b, n, rate)}", flush=True)
 
 
 if __name__ == "__main__":
