@@ -152,9 +152,11 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
                     edge[b, i, j] = is_edge
                     edist[b, i, j] = d
                 if score:
-                    contact = (d < collision_dist) & collide[i, j]
-                    contacts += contact
-                    new_contacts += contact & ~prev_contact[b, i, j]
+                    contact = d < collision_dist and collide[i, j]  # rare: a well-predicted branch
+                    if contact:
+                        contacts += 1
+                        if not prev_contact[b, i, j]:
+                            new_contacts += 1
                     prev_contact[b, i, j] = contact
                     connected |= is_edge
                     comm_b += is_edge & agent_agent[i, j]
