@@ -73,20 +73,39 @@ def _advance_worlds(lo, hi, state, phi, burn, gamma, action, n, p0, p1, contact_
 
 
 @_jit
+def _first_invalid_action(action, n_actions):
+    """Flat index of the first action outside 0..n_actions-1, or -1 when all are valid."""
+    flat = action.reshape(-1)
+    for k in range(flat.shape[0]):
+        if flat[k] < 0 or flat[k] >= n_actions:
+            return k
+    return -1
+
+
+@_jit
 def advance_serial(state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin, collide,
                    collision_dist, step_len, scratch):
+    """Step every world; returns -1, or (stepping nothing) the flat index of the first invalid action."""
+    bad = _first_invalid_action(action, burn.shape[0])
+    if bad >= 0:
+        return bad
     _advance_worlds(0, state.shape[0], state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin,
                     collide, collision_dist, step_len, scratch)
+    return -1
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
 def advance_parallel(state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin, collide,
                      collision_dist, step_len, scratch):
+    bad = _first_invalid_action(action, burn.shape[0])
+    if bad >= 0:
+        return bad
     n_worlds = state.shape[0]
     chunk = (n_worlds + CHUNKS - 1) // CHUNKS
     for c in nb.prange(CHUNKS):
         _advance_worlds(c * chunk, min(n_worlds, (c + 1) * chunk), state, phi, burn, gamma, action, n, p0, p1,
                         contact_force, contact_margin, collide, collision_dist, step_len, scratch)
+    return -1
 
 
 @_jit

@@ -82,11 +82,19 @@ class FusedStepper:
         return True
 
     def advance(self, action: torch.Tensor) -> None:
-        """Step the dynamics of every world in place (agents burn ``action`` [B, N])."""
-        env, fn = self.env, K.advance_parallel if self._parallel() else K.advance_serial
-        fn(self.state, self.phi, self.burn, self.gamma, action.contiguous().numpy(), self.n, self.passive[0],
-           self.passive[1], self.contact_force, env.cfg.contact_margin, self.collide, self.collision_dist,
-           self.step_len, self.scratch)
+        """Step the dynamics of every world in place (agents burn ``action`` [B, N]).
+
+        An action outside 0..4 raises ValueError and leaves every world unstepped.
+        """
+        env, kernel = self.env, K.advance_parallel if self._parallel() else K.advance_serial
+        act = action.contiguous()
+        bad = kernel(self.state, self.phi, self.burn, self.gamma, act.numpy(), self.n, self.passive[0],
+                     self.passive[1], self.contact_force, env.cfg.contact_margin, self.collide, self.collision_dist,
+                     self.step_len, self.scratch)
+        if bad >= 0:
+            world, agent = divmod(int(bad), self.n)
+            raise ValueError(f"action {int(act.view(-1)[bad])} of agent {agent} in world {world} is out of range; "
+                             f"valid: 0..{self.burn.shape[0] - 1}")
 
     def observe(self, goals: torch.Tensor | None, noise: torch.Tensor | None, score: bool,
                 action: torch.Tensor | None = None) -> tuple[dict, torch.Tensor, Scored | None]:

@@ -169,3 +169,16 @@ def test_multithreaded_kernels_agree_with_reference():
         assert bool(td_f["done"].all())
     finally:
         torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_out_of_range_action_is_a_clear_error_and_steps_nothing(backend):
+    env = make_env(num_envs=4, backend=backend)
+    td = env.reset()
+    before = env.state.clone()
+    action = torch.zeros(4, 3, dtype=torch.long)
+    action[2, 1] = 7
+    td.set(("agents", "action"), action)
+    with pytest.raises((ValueError, IndexError), match="7|out of"):
+        env.step(td)
+    assert torch.equal(env.state, before) and bool((env.t == 0).all())
