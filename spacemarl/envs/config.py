@@ -104,10 +104,10 @@ class EnvConfig:
         check_range(p + "altitude_km", self.altitude_km, 0.0, low_inclusive=False)
         check_range(p + "sensing_radius_km", self.sensing_radius_km, 0.0)
         for key in ("thrust_n", "mass_kg", "dt_s", "length_unit_km", "time_unit_s", "collision_distance_km",
-                    "goal_radius_km", "agent_spawn_km", "target_spawn_km", "formation_radius_km"):
+                    "goal_radius_km", "agent_spawn_km", "target_spawn_km", "formation_radius_km", "contact_margin"):
             check_range(p + key, getattr(self, key), 0.0, low_inclusive=False)
         for key in ("goal_separation_km", "agent_separation_km", "goal_bonus", "collision_penalty",
-                    "distance_clip_km", "contact_force", "contact_margin"):
+                    "distance_clip_km", "contact_force"):
             check_range(p + key, getattr(self, key), 0.0)
         check_range(p + "ground_damping", self.ground_damping, 0.0, 1.0)
         if len(self.noise_sigma) > self.n_agents:

@@ -259,7 +259,8 @@ def place_sequentially(pool, half_width, separation2, fixed, fixed_separation2, 
     """Sequential rejection placement: point k takes the next pool candidate that keeps its separations.
 
     pool [W, P, 2] U(0, 1) draws, in order, scaled to candidates in U(-half_width, half_width)^2;
-    separation2 [K, K] squared minimum distances (used for j < k; 0 means none); fixed [W, F, 2] points every new point keeps ``fixed_separation2`` from.
+    separation2 [K, K] squared minimum distances (used for j < k; 0 means none); fixed [W, F, 2]
+    points every new point keeps ``fixed_separation2`` from.
     Writes out [W, K, 2]; returns a [W] flag of worlds whose pool ran out (to be redrawn).
     """
     n_worlds, n_cand = pool.shape[0], pool.shape[1]

@@ -6,6 +6,8 @@ so the env's tensors stay the one source of truth.
 """
 from __future__ import annotations
 
+import contextlib
+import threading
 from typing import NamedTuple
 
 import numba
@@ -17,6 +19,10 @@ from spacemarl.envs.config import INFO_MODES, REWARD_VARIANTS
 
 # Worlds per call from which the multi-threaded kernels beat the serial ones (measured on 2 cores).
 PARALLEL_MIN_WORLDS = 256
+# numba's default (workqueue) thread pool must not run two parallel kernels at once: envs stepped
+# from several Python threads take turns for the multi-threaded kernels.
+_PARALLEL_LOCK = threading.Lock()
+_NO_LOCK = contextlib.nullcontext()
 
 
 class Scored(NamedTuple):
@@ -48,31 +54,41 @@ class FusedStepper:
         self.no_noise = torch.zeros(0, n, 4, dtype=dt).numpy()
         self.no_goals = torch.zeros(0, n, 2, dtype=dt).numpy()
         self.passive = (env._passive.start, env._passive.stop) if env._passive is not None else (0, 0)
-        self.contact_force = float(cfg.contact_force) if cfg.dynamics == "ground" else 0.0
         self.info_mode = INFO_MODES.index(cfg.info_mode)
         self.reward_variant = REWARD_VARIANTS.index(cfg.reward_variant)
         self.rendezvous = cfg.task == "rendezvous"
         self.team = cfg.reward_sharing == "team"
-        # env-owned buffers, viewed (not copied)
-        self.state = env._state.numpy()
-        self.t = env.t.numpy()
-        self.acc = env.acc.numpy()
-        self.comm = env.comm_edges.numpy()
-        self.prev_contact = env._prev_contact.numpy()
-        self.step_len = torch.zeros(b, n, dtype=dt).numpy()
+        # Mutable buffers: the env's (state, step counters, accumulators, contacts) and our own. The
+        # kernels see numpy views of them, made by _bind() and remade after a copy or unpickling.
         scratch = torch.zeros(b, n, 8, dtype=dt)  # per-agent working values; [..., 2]: distance to goal
-        self.scratch, self.goal_dist = scratch.numpy(), scratch[..., 2]
+        self.goal_dist = scratch[..., 2]
         self.at_goal_t = torch.zeros(b, n, dtype=torch.bool)
-        self.at_goal = self.at_goal_t.numpy()
+        self._buffers = {"state": env._state, "t": env.t, "acc": env.acc, "comm": env.comm_edges,
+                         "prev_contact": env._prev_contact, "step_len": torch.zeros(b, n, dtype=dt),
+                         "scratch": scratch, "at_goal": self.at_goal_t}
+        self._bind()
         self.no_action = torch.zeros(0, n, dtype=torch.long).numpy()
         self.np_dtype = self.state.dtype
-        # scalars in the state's dtype, so the kernels compute in one precision
+        # distance thresholds in the state's dtype: the comparisons then match the torch path exactly
         self.rho, self.collision_dist, self.goal_radius = (self.np_dtype.type(x) for x in
                                                             (env.rho, env.collision_dist, env.goal_radius))
         self.goal_bonus, self.collision_penalty = float(cfg.goal_bonus), float(cfg.collision_penalty)
         self.distance_clip = cfg.distance_clip_km / env.units.length_km
         self._empty_graph = (torch.zeros(0, n, e, 6, dtype=dt).numpy(), torch.zeros(0, n, e, dtype=torch.bool).numpy(),
                              torch.zeros(0, n, e, dtype=dt).numpy())
+
+    def _bind(self) -> None:
+        for name, tensor in self._buffers.items():
+            setattr(self, name, tensor.numpy())
+        self._bound = True
+
+    def __getstate__(self) -> dict:
+        state = {k: v for k, v in self.__dict__.items() if k not in self._buffers}
+        state["_bound"] = False  # numpy views would be copied apart from their tensors: remake them
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
 
     def _parallel(self) -> bool:
         threads = torch.get_num_threads()
@@ -86,11 +102,15 @@ class FusedStepper:
 
         An action outside 0..4 raises ValueError and leaves every world unstepped.
         """
-        env, kernel = self.env, K.advance_parallel if self._parallel() else K.advance_serial
+        if not self._bound:
+            self._bind()
+        env, parallel = self.env, self._parallel()
         act = action.contiguous()
-        bad = kernel(self.state, self.phi, self.burn, self.gamma, act.numpy(), self.n, self.passive[0],
-                     self.passive[1], self.contact_force, env.cfg.contact_margin, self.collide, self.collision_dist,
-                     self.step_len, self.scratch)
+        kernel = K.advance_parallel if parallel else K.advance_serial
+        with _PARALLEL_LOCK if parallel else _NO_LOCK:
+            bad = kernel(self.state, self.phi, self.burn, self.gamma, act.numpy(), self.n, self.passive[0],
+                         self.passive[1], env.contact_force, env.cfg.contact_margin, self.collide,
+                         self.collision_dist, self.step_len, self.scratch)
         if bad >= 0:
             world, agent = divmod(int(bad), self.n)
             raise ValueError(f"action {int(act.view(-1)[bad])} of agent {agent} in world {world} is out of range; "
@@ -103,6 +123,8 @@ class FusedStepper:
         Returns (agents dict, goal distance [B, N], Scored or None); the goal distance and at-goal
         flags are views of reused buffers, valid until the next call.
         """
+        if not self._bound:
+            self._bind()
         env, b, n, e, dt = self.env, self.b, self.n, self.e, self.np_dtype
         # numpy allocation + torch.from_numpy: a third of the cost of torch.empty + .numpy()
         obs = np.empty((b, n, self.obs_dim), dt)
@@ -116,14 +138,17 @@ class FusedStepper:
         reward = np.empty((b, n, 1) if score else (0, n, 1), dt)
         done = np.empty((b, 1) if score else (0, 1), np.bool_)
         act = action.contiguous().numpy() if action is not None else self.no_action
-        kernel = K.observe_parallel if self._parallel() else K.observe_serial
-        n_done = kernel(self.state, self.no_goals if goals is None else goals.contiguous().numpy(), goals is None, n,
-                        self.no_noise if noise is None else noise.contiguous().numpy(), self.sigma, self.info_mode,
-                        self.goal_keep, self.rho, obs, *graph_np,
-                        score, self.t, self.acc, self.comm, self.prev_contact, self.collide, self.agent_agent,
-                        act, self.step_len, self.collision_dist, self.goal_radius, self.rendezvous,
-                        self.reward_variant, self.goal_bonus, self.collision_penalty, self.distance_clip, self.team,
-                        reward, self.at_goal, env.steps_per_episode, done, self.scratch)
+        parallel = self._parallel()
+        kernel = K.observe_parallel if parallel else K.observe_serial
+        goals_np = self.no_goals if goals is None else goals.contiguous().numpy()
+        noise_np = self.no_noise if noise is None else noise.contiguous().numpy()
+        with _PARALLEL_LOCK if parallel else _NO_LOCK:
+            n_done = kernel(self.state, goals_np, goals is None, n, noise_np, self.sigma, self.info_mode,
+                            self.goal_keep, self.rho, obs, *graph_np,
+                            score, self.t, self.acc, self.comm, self.prev_contact, self.collide, self.agent_agent,
+                            act, self.step_len, self.collision_dist, self.goal_radius, self.rendezvous,
+                            self.reward_variant, self.goal_bonus, self.collision_penalty, self.distance_clip,
+                            self.team, reward, self.at_goal, env.steps_per_episode, done, self.scratch)
         if not score:
             return agents, self.goal_dist, None
         return agents, self.goal_dist, Scored(torch.from_numpy(reward), self.at_goal_t, torch.from_numpy(done),

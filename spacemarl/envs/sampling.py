@@ -16,7 +16,6 @@ import torch
 from spacemarl.errors import ConfigError
 
 MAX_ROUNDS = 1000
-# Sequential placement draws count * 1.5 + 4 candidates per world; the few worlds that run out redraw.
 PACKING_DENSITY = math.pi / (2.0 * math.sqrt(3.0))  # hexagonal packing, the densest in the plane
 
 
@@ -79,7 +78,9 @@ def sample_separated_sequential(n_worlds: int, count: int, half_width: float, se
         return out
     sep2 = (separation.to(dtype) ** 2).contiguous().numpy()
     fix = fixed.to(dtype).contiguous() if fixed is not None else torch.zeros(n_worlds, 0, 2, dtype=dtype)
-    n_cand = count + count // 2 + 4
+    # Candidates per world: 1.5 per point + 4 at first (enough for almost every world at SPEC 1
+    # densities); worlds that run out redraw with twice as many, up to 64 per point.
+    n_cand, max_cand = count + count // 2 + 4, 64 * count
     todo: torch.Tensor | None = None  # None: every world
     for _ in range(MAX_ROUNDS):
         k = n_worlds if todo is None else todo.numel()
@@ -93,5 +94,7 @@ def sample_separated_sequential(n_worlds: int, count: int, half_width: float, se
             return out.to(device)
         failed_t = torch.from_numpy(failed)
         todo = failed_t.nonzero().squeeze(-1) if todo is None else todo[failed_t]
-    raise ConfigError(f"could not place {count} entities with the required separations in {MAX_ROUNDS} "
-                      "rounds of rejection sampling; use fewer entities or smaller separations")
+        n_cand = min(2 * n_cand, max_cand)
+    raise ConfigError(f"could not place {count} entities with the required separations by sequential placement "
+                      f"({MAX_ROUNDS} redraws of up to {max_cand} candidates); use fewer entities or smaller "
+                      "separations")

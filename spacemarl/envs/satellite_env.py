@@ -30,6 +30,8 @@ NODE_FEATURES = 6  # [p_j - p_i, v_j - v_i, goal_j - p_i]
 # action -> unit thrust direction: 0 none, 1 +x, 2 -x, 3 +y, 4 -y
 ACTION_DIRECTIONS = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 CODE_FAITHFUL_MEAN_MOTION = 1.157e-6  # the public code's n, in its own time unit (SPEC 1)
+FUSED_DTYPES = (torch.float32, torch.float64)  # what the numba kernels are compiled for
+N_ACTIONS = len(ACTION_DIRECTIONS)
 
 
 def _batch_first(x_t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
@@ -69,11 +71,12 @@ class SatelliteEnv(EnvBase):
         self.set_seed(0 if seed is None else seed)
 
     def _choose_backend(self, backend: str) -> str:
+        fused_ok = self.device.type == "cpu" and self.dtype in FUSED_DTYPES
         if backend == "auto":
-            return "numba" if self.device.type == "cpu" else "torch"
-        if backend == "numba" and self.device.type != "cpu":
-            raise ConfigError(f"env.backend='numba' runs on CPU only, not device={str(self.device)!r}; "
-                              "valid: backend=torch or auto on this device")
+            return "numba" if fused_ok else "torch"
+        if backend == "numba" and not fused_ok:
+            raise ConfigError(f"env.backend='numba' needs device 'cpu' and dtype float32 or float64, not "
+                              f"device={str(self.device)!r}, dtype={self.dtype}; valid: backend=torch or auto")
         return backend
 
     # ------------------------------------------------------------------ construction
@@ -84,6 +87,8 @@ class SatelliteEnv(EnvBase):
         self.accel = self.units.to_core_accel(cfg.thrust_n / cfg.mass_kg)
         self.delta_v_per_burn_mps = cfg.thrust_n / cfg.mass_kg * cfg.dt_s
         self.rho = cfg.sensing_radius_km / L
+        # MPE contact forces act on the ground only (0: none)
+        self.contact_force = float(cfg.contact_force) if cfg.dynamics == "ground" else 0.0
         self.collision_dist = cfg.collision_distance_km / L
         self.goal_radius = cfg.goal_radius_km / L
         if cfg.physics == "code_faithful":
@@ -148,7 +153,8 @@ class SatelliteEnv(EnvBase):
             episode_metrics=Unbounded((b, len(M.METRIC_NAMES)), dtype=dt, device=dev),
             shape=(b,), device=dev)
         self.action_spec = Composite(
-            agents=Composite(action=Categorical(5, shape=(b, n), dtype=torch.long, device=dev), shape=(b, n), device=dev),
+            agents=Composite(action=Categorical(N_ACTIONS, shape=(b, n), dtype=torch.long, device=dev), shape=(b, n),
+                             device=dev),
             shape=(b,), device=dev)
         self.reward_spec = Composite(
             agents=Composite(reward=Unbounded((b, n, 1), dtype=dt, device=dev), shape=(b, n), device=dev),
@@ -228,10 +234,7 @@ class SatelliteEnv(EnvBase):
                                       batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(("agents", "action"))
-        if action.dim() == 3:  # one-hot
-            action = action.argmax(-1)
-        action = action.to(torch.long)
+        action = self._action_indices(tensordict.get(("agents", "action")))
         if self._fused is not None:
             agents, reward, at_goal, done, any_done = self._step_fused(action)
         else:
@@ -247,6 +250,22 @@ class SatelliteEnv(EnvBase):
             metrics = self._no_metrics.clone()
         self._record_world0()
         return self._pack(agents, metrics, done, torch.zeros_like(done), done)
+
+    def _action_indices(self, action: torch.Tensor) -> torch.Tensor:
+        """Action indices [B, N] (long) from indices, [B, N, 1] indices or [B, N, 5] one-hot."""
+        b, n = self.batch_size[0], self.n_agents
+        if action.dim() == 3 and action.shape[-1] == N_ACTIONS:
+            action = action.to(torch.uint8).argmax(-1)  # one-hot (bool or numeric)
+        elif action.dim() == 3 and action.shape[-1] == 1:
+            action = action.squeeze(-1)
+        if tuple(action.shape) != (b, n):
+            raise ValueError(f"action shape {tuple(action.shape)} is not valid; valid: ({b}, {n}) indices, "
+                             f"({b}, {n}, 1) indices or ({b}, {n}, {N_ACTIONS}) one-hot")
+        action = action.to(torch.long)
+        if self._fused is None and bool(((action < 0) | (action >= N_ACTIONS)).any()):  # the kernel checks itself
+            bad = action[(action < 0) | (action >= N_ACTIONS)][0]
+            raise ValueError(f"action {int(bad)} is out of range; valid: 0..{N_ACTIONS - 1}")
+        return action
 
     def _step_fused(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor, bool]:
         """One step through the numba kernels: (agent outputs, reward, at_goal, done, any done)."""
@@ -276,7 +295,7 @@ class SatelliteEnv(EnvBase):
         st = self.state_t
         old_pos_t = st[:n, :2].clone()
         inc_t = self._burn_table[action].permute(1, 2, 0)  # [N, 4, B]
-        if self.cfg.dynamics == "ground" and self.cfg.contact_force > 0:
+        if self.contact_force > 0:
             inc_t = inc_t + torch.matmul(self._gamma, self._contact_accel_t())
         st[:n] = torch.matmul(self._phi, st[:n]).add_(inc_t)
         if self._passive is not None:
@@ -323,12 +342,16 @@ class SatelliteEnv(EnvBase):
         return torch.cat([starts, goals, obstacles], 1)
 
     def _contact_accel_t(self) -> torch.Tensor:
-        """MPE soft contact force on each agent from agents and obstacles, [N, 2, B] (mass 1)."""
-        k = self.cfg.contact_margin
-        d = self.dist_t.clamp_min(1e-9)
+        """MPE soft contact force on each agent from agents and obstacles, [N, 2, B] (mass 1).
+
+        Computed from the current state (which the user may have written since the last observation).
+        """
+        k, pos_t = self.cfg.contact_margin, self.state_t[:, :2]
+        rel_t = pos_t.unsqueeze(0) - pos_t[:self.n_agents].unsqueeze(1)  # [N, E, 2, B]
+        d = (rel_t[:, :, 0] ** 2 + rel_t[:, :, 1] ** 2).sqrt().clamp_min(1e-9)
         pen = torch.nn.functional.softplus(-(d - self.collision_dist) / k) * k
-        mag = torch.where(self._collide_mask, self.cfg.contact_force * pen / d, 0.0)
-        return -(mag.unsqueeze(2) * self.rel_t).sum(1)
+        mag = torch.where(self._collide_mask, self.contact_force * pen / d, 0.0)
+        return -(mag.unsqueeze(2) * rel_t).sum(1)
 
     def _observe(self) -> tuple[dict, torch.Tensor]:
         """The agents' observation tensors of the current state, and their true goal distances [B, N]."""
@@ -383,7 +406,8 @@ class SatelliteEnv(EnvBase):
 
     @property
     def goal_pos(self) -> torch.Tensor:
-        """Each agent's current goal [B, N, 2] in core units."""
+        """Each agent's current goal [B, N, 2] in core units: a live view that changes as the env
+        steps (clone it to keep a snapshot)."""
         return self._goal_pos
 
     def _reward(self, d: torch.Tensor, at_goal: torch.Tensor, n_coll: torch.Tensor) -> torch.Tensor:

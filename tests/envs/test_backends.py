@@ -102,8 +102,13 @@ def test_auto_backend_and_bad_choices():
     assert make_env(num_envs=2).backend == "numba"  # CPU default
     with pytest.raises(ConfigError, match="backend='gpu'.*auto, torch, numba"):
         make_env(num_envs=2, backend="gpu")
-    with pytest.raises(ConfigError, match="CPU only.*device='meta'"):
+    with pytest.raises(ConfigError, match="needs device 'cpu'.*device='meta'"):
         make_env(num_envs=2, backend="numba", device="meta")
+    assert make_env(num_envs=2, dtype=torch.float16).backend == "torch"  # kernels: float32/64 only
+    with pytest.raises(ConfigError, match="dtype float32 or float64.*float16"):
+        make_env(num_envs=2, dtype=torch.float16, backend="numba")
+    with pytest.raises(ConfigError, match="contact_margin=0.0"):
+        make_env(num_envs=2, dynamics="ground", contact_margin=0.0)
 
 
 @pytest.mark.parametrize("sampler", [sample_separated, sample_separated_sequential])
@@ -182,3 +187,64 @@ def test_out_of_range_action_is_a_clear_error_and_steps_nothing(backend):
     with pytest.raises((ValueError, IndexError), match="7|out of"):
         env.step(td)
     assert torch.equal(env.state, before) and bool((env.t == 0).all())
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_action_encodings_agree(backend):
+    """Indices [B, N], indices [B, N, 1] and one-hot [B, N, 5] (bool or float) give the same step."""
+    idx = torch.randint(0, 5, (6, 3), generator=torch.Generator().manual_seed(0))
+    encodings = [idx, idx.unsqueeze(-1), torch.nn.functional.one_hot(idx, 5).bool(),
+                 torch.nn.functional.one_hot(idx, 5).float()]
+    outs = []
+    for action in encodings:
+        env = make_env(num_envs=6, seed=4, backend=backend)
+        td = env.reset()
+        td.set(("agents", "action"), action)
+        outs.append(env.step(td)["next", "agents", "node_features"])
+    for out in outs[1:]:
+        assert torch.equal(out, outs[0])
+    env = make_env(num_envs=6, backend=backend)
+    td = env.reset()
+    td.set(("agents", "action"), torch.zeros(6, 3, 2, dtype=torch.long))
+    with pytest.raises(ValueError, match=r"action shape \(6, 3, 2\).*valid"):
+        env.step(td)
+
+
+def test_ground_contact_uses_the_state_as_written():
+    """Writing env.state directly (no set_physical_state) is honoured by both backends' contact forces."""
+    outs = []
+    for backend in ("numba", "torch"):
+        env = make_env(dynamics="ground", n_agents=2, n_obstacles=0, num_envs=1, dtype=torch.float64,
+                       backend=backend)
+        env.reset()
+        env.state[0, :2] = torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.05, 0.0, 0.0, 0.0]], dtype=torch.float64)
+        td = env.reset()  # fresh observation td; then overwrite the state again without observing
+        env.state[0, :2] = torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.05, 0.0, 0.0, 0.0]], dtype=torch.float64)
+        td.set(("agents", "action"), torch.zeros(1, 2, dtype=torch.long))
+        env.step(td)
+        outs.append(env.state[0, :2].clone())
+    torch.testing.assert_close(outs[0], outs[1], rtol=1e-10, atol=1e-12)
+    assert float(outs[0][0, 0]) < 0.0 < float(outs[0][1, 0])  # overlapping agents are pushed apart
+
+
+def test_deepcopy_and_pickle_keep_the_fused_env_working():
+    import copy
+    import pickle
+    env = make_env(num_envs=3, episode_length=3)
+    for clone in (copy.deepcopy(env), pickle.loads(pickle.dumps(env))):
+        td = clone.reset()
+        start = clone.state.clone()
+        for _ in range(3):
+            td.set(("agents", "action"), torch.ones(3, 3, dtype=torch.long))
+            td = clone.step(td)["next"]
+        assert bool(td["done"].all()) and not torch.equal(clone.state, start)
+
+
+def test_dense_resets_are_placed_by_both_samplers():
+    for backend in ("numba", "torch"):
+        env = make_env(num_envs=64, n_agents=12, n_obstacles=0, agent_spawn_km=0.5, agent_separation_km=0.25,
+                       backend=backend)
+        env.reset()
+        pos = env.physical_state()["agent_pos"]
+        d = torch.cdist(pos, pos) + torch.eye(12) * 9
+        assert float(d.min()) >= 0.25
