@@ -24,9 +24,21 @@ REWARD_REPEATED, REWARD_PIECEWISE = REWARD_VARIANTS.index("repeated"), REWARD_VA
 # Work items of the multi-threaded kernels: contiguous blocks of worlds (a few per thread).
 CHUNKS = 16
 
-# The per-world bodies index arrays directly and never take views (``a[b, i]``): each view
-# costs reference-count updates (atomic operations), several times the arithmetic they wrap.
-_jit = nb.njit(cache=True, nogil=True)
+def _compiled(**options):
+    """numba.njit with an on-disk cache; without one where numba finds no writable cache location
+    (read-only install, no writable home, no NUMBA_CACHE_DIR): the kernels then compile per process."""
+    def decorate(func):
+        try:
+            return nb.njit(cache=True, nogil=True, **options)(func)
+        except RuntimeError:  # "cannot cache function ...: no locator available"
+            return nb.njit(cache=False, nogil=True, **options)(func)
+    return decorate
+
+
+_jit = _compiled()
+# The bodies below loop over a block of worlds inside one call and index arrays directly, never
+# taking views (``a[b, i]``): a call or a view per world costs reference-count updates (atomic
+# operations), several times the arithmetic they wrap.
 
 
 @_jit
@@ -94,7 +106,7 @@ def advance_serial(state, phi, burn, gamma, action, n, p0, p1, contact_force, co
     return -1
 
 
-@nb.njit(cache=True, parallel=True, nogil=True)
+@_compiled(parallel=True)
 def advance_parallel(state, phi, burn, gamma, action, n, p0, p1, contact_force, contact_margin, collide,
                      collision_dist, step_len, scratch):
     bad = _first_invalid_action(action, burn.shape[0])
@@ -235,7 +247,7 @@ def observe_serial(state, goals, goals_from_landmarks, n, noise, sigma, info_mod
                            collision_penalty, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch)
 
 
-@nb.njit(cache=True, parallel=True, nogil=True)
+@_compiled(parallel=True)
 def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
                      obs, feat, edge, edist,
                      score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
