@@ -179,8 +179,7 @@ class SatelliteEnv(EnvBase):
         g = self.n_landmarks
         self._goal_pos = self._state[:, n:n + g, :2] if self.cfg.task == "rendezvous" else \
             torch.zeros(b, n, 2, dtype=dt, device=dev)
-        self.edge_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)
-        self.rel_t = torch.zeros(n, e, 2, b, dtype=dt, device=dev)  # entity j relative to agent i
+        self.edge_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)  # torch path: last observation's graph
         self.dist_t = torch.zeros(n, e, b, dtype=dt, device=dev)
         self._node_type = self._types.view(1, 1, e).expand(b, n, e)
         self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
@@ -216,11 +215,13 @@ class SatelliteEnv(EnvBase):
                 self.acc[idx] = 0
                 self.comm_edges[idx] = 0
                 self._prev_contact[idx] = False
-            if idx is None or bool((idx == 0).any()):
-                self._traj_len[0] = 0
         agents, _ = self._observe()
         if m > 0 and (idx is None or bool((idx == 0).any())):
-            self._record_world0()
+            self._restart_trajectory()
+        return self._pack_observation(agents)
+
+    def _pack_observation(self, agents: dict) -> TensorDictBase:
+        """Output of a reset: observations, no metrics, nothing done."""
         false = torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device)
         return self._pack(agents, self._no_metrics.clone(), false, false.clone(), false.clone())
 
@@ -262,9 +263,10 @@ class SatelliteEnv(EnvBase):
             raise ValueError(f"action shape {tuple(action.shape)} is not valid; valid: ({b}, {n}) indices, "
                              f"({b}, {n}, 1) indices or ({b}, {n}, {N_ACTIONS}) one-hot")
         action = action.to(torch.long)
-        if self._fused is None and bool(((action < 0) | (action >= N_ACTIONS)).any()):  # the kernel checks itself
-            bad = action[(action < 0) | (action >= N_ACTIONS)][0]
-            raise ValueError(f"action {int(bad)} is out of range; valid: 0..{N_ACTIONS - 1}")
+        if self._fused is None:  # the kernel checks the range itself
+            bad = action[(action < 0) | (action >= N_ACTIONS)]
+            if bad.numel():
+                raise ValueError(f"action {int(bad[0])} is out of range; valid: 0..{N_ACTIONS - 1}")
         return action
 
     def _step_fused(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor, bool]:
@@ -346,12 +348,18 @@ class SatelliteEnv(EnvBase):
 
         Computed from the current state (which the user may have written since the last observation).
         """
-        k, pos_t = self.cfg.contact_margin, self.state_t[:, :2]
-        rel_t = pos_t.unsqueeze(0) - pos_t[:self.n_agents].unsqueeze(1)  # [N, E, 2, B]
-        d = (rel_t[:, :, 0] ** 2 + rel_t[:, :, 1] ** 2).sqrt().clamp_min(1e-9)
+        k = self.cfg.contact_margin
+        rel_t, d = self._pairwise_t()
+        d = d.clamp_min(1e-9)
         pen = torch.nn.functional.softplus(-(d - self.collision_dist) / k) * k
         mag = torch.where(self._collide_mask, self.contact_force * pen / d, 0.0)
         return -(mag.unsqueeze(2) * rel_t).sum(1)
+
+    def _pairwise_t(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """True position of every entity relative to each agent [N, E, 2, B] and its distance [N, E, B]."""
+        pos_t = self.state_t[:, :2]
+        rel_t = pos_t.unsqueeze(0) - pos_t[:self.n_agents].unsqueeze(1)
+        return rel_t, (rel_t[:, :, 0] * rel_t[:, :, 0] + rel_t[:, :, 1] * rel_t[:, :, 1]).sqrt_()
 
     def _observe(self) -> tuple[dict, torch.Tensor]:
         """The agents' observation tensors of the current state, and their true goal distances [B, N]."""
@@ -362,9 +370,7 @@ class SatelliteEnv(EnvBase):
         pos_t = st[:, :2]
         goal_f = self._formation_goals()
         goal_t = (self._goal_pos if goal_f is None else goal_f).permute(1, 2, 0)
-        self.rel_t = pos_t.unsqueeze(0) - pos_t[:n].unsqueeze(1)  # [N, E, 2, B]
-        dx, dy = self.rel_t[:, :, 0], self.rel_t[:, :, 1]
-        self.dist_t = (dx * dx + dy * dy).sqrt_()  # [N, E, B]
+        rel_t, self.dist_t = self._pairwise_t()
         gd = goal_t - pos_t[:n]
         goal_dist = (gd[:, 0] * gd[:, 0] + gd[:, 1] * gd[:, 1]).sqrt_().T
         own_t = st[:n]
@@ -376,7 +382,7 @@ class SatelliteEnv(EnvBase):
         agents: dict = {}
         mode = self.cfg.info_mode
         if mode == "global":
-            rel_obs = self.rel_t if self._noise_sigma is None else pos_t.unsqueeze(0) - own_pos_t.unsqueeze(1)
+            rel_obs = rel_t if self._noise_sigma is None else pos_t.unsqueeze(0) - own_pos_t.unsqueeze(1)
             others = rel_obs[torch.arange(n, device=self.device).unsqueeze(-1), self._others_flat]
             parts.append(others.reshape(n, 2 * (e - 1), b))
         elif mode == "graph":
@@ -442,6 +448,11 @@ class SatelliteEnv(EnvBase):
         self.acc.add_(torch.stack(channels, -1))
         self.comm_edges.add_((edge_t & self._agent_agent).sum((0, 1)).to(dt))
 
+    def _restart_trajectory(self) -> None:
+        """World 0's recorded episode restarts at its current positions."""
+        self._traj_len[0] = 0
+        self._record_world0()
+
     def _record_world0(self) -> None:
         k = self._traj_len[0]
         if k <= self.steps_per_episode:
@@ -474,10 +485,8 @@ class SatelliteEnv(EnvBase):
         if obstacle_vel is not None:
             self.state[:, n + g:, 2:] = conv(obstacle_vel, v)
         agents, _ = self._observe()
-        self._traj_len[0] = 0
-        self._record_world0()
-        false = torch.zeros(self.batch_size[0], 1, dtype=torch.bool, device=self.device)
-        return self._pack(agents, self._no_metrics.clone(), false, false.clone(), false.clone())
+        self._restart_trajectory()
+        return self._pack_observation(agents)
 
     def render_episode(self, path: str, world: int = 0) -> str:
         """Write world 0's episode so far as a PNG (or a GIF when ``path`` ends in .gif)."""
