@@ -35,8 +35,11 @@ def _assert_same(a, b, where):
             torch.testing.assert_close(u, v, rtol=1e-10, atol=1e-12, msg=f"{where}: {key} differs")
 
 
-def _run_episodes(episodes: int = 2, **kw) -> None:
+def _run_episodes(episodes: int = 2, **kw) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Run both backends side by side, comparing every output on the way; returns the last
+    episode's metrics of each backend and the number of steps compared."""
     fused, ref = _paired(**kw)
+    compared = 0
     gen = torch.Generator().manual_seed(11)
     for ep in range(episodes):
         td_f = fused.reset()
@@ -53,17 +56,22 @@ def _run_episodes(episodes: int = 2, **kw) -> None:
             td_r.set(("agents", "action"), action.clone())
             out_f, out_r = fused.step(td_f)["next"], ref.step(td_r)["next"]
             _assert_same(out_f, out_r, f"{kw} episode {ep} step {step}")
+            compared += 1
             td_f, td_r = out_f, out_r
         assert bool(td_f["done"].all())
         torch.testing.assert_close(fused.acc, ref.acc, rtol=1e-10, atol=1e-12)
         torch.testing.assert_close(fused.comm_edges, ref.comm_edges)
         torch.testing.assert_close(fused.state, ref.state, rtol=1e-10, atol=1e-12)
+    return td_f["episode_metrics"], td_r["episode_metrics"], compared
 
 
 @pytest.mark.parametrize("dynamics,task,info_mode",
                          list(itertools.product(DYNAMICS, TASKS, INFO_MODES)))
 def test_backends_agree(dynamics, task, info_mode):
-    _run_episodes(dynamics=dynamics, task=task, info_mode=info_mode, n_agents=3, n_obstacles=2)
+    fused, ref, steps = _run_episodes(dynamics=dynamics, task=task, info_mode=info_mode, n_agents=3, n_obstacles=2)
+    assert steps == 2 * (25 if task == "rendezvous" else 30)
+    torch.testing.assert_close(fused, ref, rtol=1e-10, atol=1e-12)
+    assert bool((fused[:, 0] >= 0).all() & (fused[:, 0] <= 1).all())  # success rate is a fraction
 
 
 @pytest.mark.parametrize("variant", [
@@ -77,7 +85,9 @@ def test_backends_agree(dynamics, task, info_mode):
 ])
 def test_backends_agree_on_variants(variant):
     kw = dict(dynamics="cw", task="rendezvous", info_mode="graph", n_agents=3, n_obstacles=3) | variant
-    _run_episodes(**kw)
+    fused, ref, steps = _run_episodes(**kw)
+    assert steps == 2 * make_env(num_envs=1, **kw).steps_per_episode
+    torch.testing.assert_close(fused, ref, rtol=1e-10, atol=1e-12)
 
 
 def test_float32_backends_agree_closely():
