@@ -35,8 +35,13 @@ class AlgorithmConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     chunk_length: int = 10
-    rollout_length: int = 50  # steps per world per iteration (a multiple of chunk_length)
+    # Whole episodes collected in every world per iteration (all worlds reset together); the
+    # rollout is episodes_per_iteration x episode length steps and chunk_length must divide it.
+    episodes_per_iteration: int = 2
     value_normalization: bool = True
+    # Value-normaliser moments decay by beta per sample (beta**batch per update: MAPPO's ValueNorm
+    # with per_element_update=True, what our measured runs use); false: beta per update (MAPPO's default).
+    value_norm_per_element: bool = True
     normalize_advantage: bool = True
 
 
@@ -116,7 +121,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     a = cfg.algorithm
     for key in ("lr", "clip_epsilon", "gamma", "gae_lambda"):
         check_range(f"algorithm.{key}", getattr(a, key), 0.0, 1.0, low_inclusive=False)
-    for key in ("ppo_epochs", "num_minibatches", "chunk_length", "rollout_length"):
+    for key in ("ppo_epochs", "num_minibatches", "chunk_length", "episodes_per_iteration"):
         check_range(f"algorithm.{key}", getattr(a, key), 1)
     check_range("budget.total_frames", cfg.budget.total_frames, 1)
     if cfg.pretrain_dynamics:
@@ -140,9 +145,11 @@ def validate(cfg: RunConfig) -> RunConfig:
             and any(m != cfg.env.n_agents for m in cfg.eval_n_agents):
         raise ConfigError(f"eval_n_agents={list(cfg.eval_n_agents)} needs a policy that takes any team size "
                           "(model=graph or info_mode=local); info_mode=global observations grow with n_agents")
-    if a.rollout_length % a.chunk_length and cfg.model.recurrent:
-        raise ConfigError(f"algorithm.rollout_length={a.rollout_length} must be a multiple of "
-                          f"algorithm.chunk_length={a.chunk_length}")
+    steps = a.episodes_per_iteration * cfg.env.steps_per_episode
+    if steps % a.chunk_length and cfg.model.recurrent and a.name != "random":
+        raise ConfigError(f"algorithm.chunk_length={a.chunk_length} must divide the rollout of "
+                          f"algorithm.episodes_per_iteration={a.episodes_per_iteration} x {cfg.env.steps_per_episode} "
+                          f"steps = {steps}")
     return cfg
 
 

@@ -41,7 +41,7 @@ def load_policy(path: str, env_cfg: EnvConfig):
     from spacemarl.models import build_actor_critic
     ck = load_checkpoint(path)
     model_cfg = ModelConfig(**ck["model"])
-    probe = SatelliteEnv(replace(env_cfg, num_envs=1), seed=0)
+    probe = SatelliteEnv(env_cfg, num_envs=1, seed=0)
     obs_dim = probe.observation_spec["agents", "observation"].shape[-1]
     if obs_dim != ck["obs_dim"]:
         raise ConfigError(f"checkpoint {path!r} was trained on observations of size {ck['obs_dim']}, this env gives "
@@ -66,11 +66,11 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"spacemarl.evaluate: {e}", file=sys.stderr)
         sys.exit(2)
     policy = GreedyActorPolicy(actor)
-    seed = args.get("seed", ck["config"].get("eval_seed", 12345))
+    seed = args.get("seed", ck["config"]["eval_seed"])
     summary = evaluate(policy, env_cfg, args.get("episodes", 100), seed)
     print(format_table(summary, title=f"{args['checkpoint']} on N={env_cfg.n_agents}, M={env_cfg.n_obstacles}"))
     if "render" in args:
-        env = SatelliteEnv(replace(env_cfg, num_envs=1), seed=seed)
+        env = SatelliteEnv(env_cfg, num_envs=1, seed=seed)
         td = env.reset()
         h = policy.initial_state(1, env.n_agents)
         for _ in range(env.steps_per_episode):

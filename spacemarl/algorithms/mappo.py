@@ -15,7 +15,6 @@ from tqdm import tqdm
 from spacemarl.algorithms import register_algorithm
 from spacemarl.config import RunConfig
 from spacemarl.envs import METRIC_NAMES, SatelliteEnv, env_from_config
-from spacemarl.errors import ConfigError
 from spacemarl.models import build_actor_critic
 from spacemarl.training.checkpoint import CHECKPOINT_NAME, load_checkpoint, load_weights, save_checkpoint
 from spacemarl.training.evaluation import evaluate
@@ -39,13 +38,9 @@ class MAPPOTrainer:
         self.cfg = cfg
         a, b = cfg.algorithm, cfg.budget
         self.run_dir = Path(cfg.run_dir)
-        self.env: SatelliteEnv = env_from_config(cfg.env, seed=cfg.seed, device=cfg.device, num_envs=b.num_envs)
-        self.episodes_per_iter = max(1, a.rollout_length // self.env.steps_per_episode)
-        steps = self.episodes_per_iter * self.env.steps_per_episode
-        if steps % a.chunk_length:
-            raise ConfigError(f"algorithm.chunk_length={a.chunk_length} must divide the rollout of "
-                              f"{self.episodes_per_iter} episode(s) x {self.env.steps_per_episode} steps = {steps}")
-        self.frames_per_iter = b.num_envs * steps
+        self.env: SatelliteEnv = env_from_config(cfg.env, num_envs=b.num_envs, seed=cfg.seed, device=cfg.device)
+        self.episodes_per_iter = a.episodes_per_iteration
+        self.frames_per_iter = b.num_envs * self.episodes_per_iter * self.env.steps_per_episode
         self.iterations = max(1, b.total_frames // self.frames_per_iter)
         self.obs_keys = obs_keys_for(cfg.model.name)
         obs_dim = self.env.observation_spec["agents", "observation"].shape[-1]
@@ -53,7 +48,8 @@ class MAPPOTrainer:
         self.actor, self.critic = build_actor_critic(cfg.model, obs_dim=obs_dim, n_agents=self.env.n_agents)
         params = list(self.actor.parameters()) + list(self.critic.parameters())
         self.optimizer = torch.optim.Adam(params, lr=a.lr, eps=a.adam_eps)
-        self.normalizer = ValueNormalizer() if a.value_normalization else IdentityNormalizer()
+        self.normalizer = (ValueNormalizer(per_element=a.value_norm_per_element) if a.value_normalization
+                           else IdentityNormalizer())
         self.loss = make_ppo_loss(self.actor, self.obs_keys, a)
         self.sample_gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.minibatch_gen = torch.Generator().manual_seed(cfg.seed + 2)
@@ -88,9 +84,11 @@ class MAPPOTrainer:
         self.last_eval = ck.get("last_eval", {})
 
     def _init_from(self, path: str) -> None:
+        """Start from a saved actor, critic and value normaliser (the critic predicts in its normalised units)."""
         ck = load_checkpoint(path)
         load_weights(self.actor, ck["actor"], "actor", path)
         load_weights(self.critic, ck["critic"], "critic", path)
+        self.normalizer.load_state_dict(ck["normalizer"])
 
     # ---------------------------------------------------------------- loop
     def evaluate(self) -> dict:

@@ -26,7 +26,6 @@ class EnvConfig:
     task: str = "rendezvous"
     n_agents: int = 3
     n_obstacles: int = 3
-    num_envs: int = 64
     info_mode: str = "graph"
     sensing_radius_km: float = 0.5
     goal_sharing: bool = True
@@ -96,8 +95,7 @@ class EnvConfig:
         check_choice(p + "backend", self.backend, BACKENDS)
         check_choice(p + "scenario", self.scenario, SCENARIOS)
         check_scenario(self.scenario, self.n_agents, self.task)
-        for key in ("n_agents", "num_envs"):
-            check_range(p + key, getattr(self, key), 1)
+        check_range(p + "n_agents", self.n_agents, 1)
         check_range(p + "n_obstacles", self.n_obstacles, 0)
         check_range(p + "episode_length", self.episode_length, 0)
         check_range(p + "inclination_deg", self.inclination_deg, 0.0, 180.0)

@@ -21,7 +21,7 @@ from spacemarl.envs.sampling import check_packable, sample_separated, sample_sep
 from spacemarl.envs.scenarios import crossing_points
 from spacemarl.envs.tasks import TaskTargets
 from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
-from spacemarl.errors import ConfigError
+from spacemarl.errors import ConfigError, check_range
 from spacemarl.utils.allocator import tune_allocator
 
 AGENT, GOAL, OBSTACLE, NOISE_AGENT = range(4)
@@ -40,15 +40,16 @@ def _batch_first(x_t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
 
 
 class SatelliteEnv(EnvBase):
-    """TorchRL env over ``cfg.num_envs`` worlds; see :func:`spacemarl.envs.make_env`."""
+    """TorchRL env over ``num_envs`` worlds of ``cfg``; see :func:`spacemarl.envs.make_env`."""
 
     metric_names = M.METRIC_NAMES
     entity_types = ENTITY_TYPES
 
-    def __init__(self, cfg: EnvConfig, seed: int | None = 0, dtype: torch.dtype = torch.float32,
+    def __init__(self, cfg: EnvConfig, num_envs: int = 64, seed: int | None = 0, dtype: torch.dtype = torch.float32,
                  device: str | torch.device = "cpu"):
         cfg.validate()
-        super().__init__(batch_size=torch.Size([cfg.num_envs]), device=torch.device(device))
+        check_range("num_envs", num_envs, 1)
+        super().__init__(batch_size=torch.Size([num_envs]), device=torch.device(device))
         self.cfg = cfg
         self.dtype = dtype
         self.units = Units(cfg.length_unit_km, cfg.time_unit_s)
@@ -504,4 +505,4 @@ class SatelliteEnv(EnvBase):
     def __repr__(self) -> str:
         c = self.cfg
         return (f"SatelliteEnv(dynamics={c.dynamics}, task={c.task}, n_agents={c.n_agents}, "
-                f"n_obstacles={c.n_obstacles}, num_envs={c.num_envs}, info_mode={c.info_mode})")
+                f"n_obstacles={c.n_obstacles}, num_envs={self.batch_size[0]}, info_mode={c.info_mode})")

@@ -1,7 +1,6 @@
 """Evaluation on a fixed set of seeds, greedy actions, SPEC 6 metrics (one definition for all)."""
 from __future__ import annotations
 
-from dataclasses import replace
 
 import torch
 
@@ -20,7 +19,7 @@ def evaluate(policy: Policy, env_cfg: EnvConfig, episodes: int, seed: int, devic
     training random stream is not touched and every call sees the same evaluation scenarios.
     """
     worlds = min(episodes, MAX_EVAL_WORLDS)
-    env = SatelliteEnv(replace(env_cfg, num_envs=worlds), seed=seed, device=device)
+    env = SatelliteEnv(env_cfg, num_envs=worlds, seed=seed, device=device)
     rows: list[torch.Tensor] = []
     td = env.reset()
     state = policy.initial_state(worlds, env.n_agents)

@@ -51,7 +51,7 @@ def evaluate_detailed(policy: Policy, env_cfg: EnvConfig, episodes: int, seed: i
     "connectivity_pairs": {"clean-clean", "clean-noisy", "noisy-noisy"}, "noise_sigma": [...]}.
     """
     worlds = min(episodes, MAX_EVAL_WORLDS)
-    env = SatelliteEnv(replace(env_cfg, num_envs=worlds), seed=seed, device=device)
+    env = SatelliteEnv(env_cfg, num_envs=worlds, seed=seed, device=device)
     n, steps, L_m = env.n_agents, env.steps_per_episode, env.units.length_km * 1e3
     metric_rows, agent_rows, conn_rows = [], [], []
     done = 0

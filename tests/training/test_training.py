@@ -55,15 +55,62 @@ def test_resume_continues_exactly(tmp_path):
     assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
 
 
-def test_same_seed_same_result_and_init_from(tmp_path):
+def test_same_seed_same_result(tmp_path):
     c1 = make_cfg(tmp_path / "a", "rmappo", "mlp", "local")
     c2 = replace(c1, run_dir=str(tmp_path / "b"))
     s1, s2 = train(c1), train(c2)
     assert s1["final_eval"] == s2["final_eval"]
-    # init_from: a run starting from saved weights begins with exactly those weights
-    c3 = replace(c1, run_dir=str(tmp_path / "c"), init_from=str(tmp_path / "a" / "checkpoint.pt"),
-                 budget=replace(c1.budget, total_frames=1))
-    assert train(c3)["frames"] > 0
+
+
+@pytest.mark.parametrize("algorithm,model,info_mode", [("rmappo", "mlp", "local"), ("spacemarl", "graph", "graph")])
+def test_init_from_starts_from_the_saved_weights_and_value_normaliser(tmp_path, algorithm, model, info_mode):
+    """Before its first update, a run with init_from holds exactly the saved actor, critic and
+    value-normaliser state (transfer learning's critic predicts in the normaliser's units)."""
+    from spacemarl.algorithms.mappo import MAPPOTrainer
+    src = make_cfg(tmp_path / "a", algorithm, model, info_mode, epochs=1)
+    train(src)
+    ck = load_checkpoint(tmp_path / "a")
+    assert float(ck["normalizer"]["debias"]) > 0 and float(ck["normalizer"]["mean"]) != 0
+    fresh = MAPPOTrainer(replace(src, run_dir=str(tmp_path / "fresh"), seed=1))
+    started = MAPPOTrainer(replace(src, run_dir=str(tmp_path / "c"), seed=1, init_from=str(tmp_path / "a")))
+    for name, module in (("actor", started.actor), ("critic", started.critic), ("normalizer", started.normalizer)):
+        state = module.state_dict()
+        assert state.keys() == ck[name].keys()
+        for k, v in state.items():
+            assert torch.equal(v, ck[name][k]), (name, k)
+    assert not torch.equal(fresh.normalizer.mean, started.normalizer.mean)  # not the fresh default
+
+
+def test_rollout_is_whole_episodes_as_configured(tmp_path):
+    """episodes_per_iteration means what it says for every episode length (25 and 30 steps)."""
+    from spacemarl.algorithms.mappo import MAPPOTrainer
+    for task, steps in (("rendezvous", 25), ("cluster", 30)):
+        cfg = make_cfg(tmp_path / task, "rmappo", "mlp", "local")
+        cfg = validate(replace(cfg, env=replace(cfg.env, task=task),
+                               algorithm=replace(cfg.algorithm, episodes_per_iteration=2)))
+        assert MAPPOTrainer(cfg).frames_per_iter == cfg.budget.num_envs * 2 * steps
+    with pytest.raises(ConfigError, match="chunk_length=7 must divide"):
+        validate(replace(cfg, algorithm=replace(cfg.algorithm, chunk_length=7)))
+
+
+def test_num_envs_and_eval_seed_are_defined_once():
+    """The training batch is budget.num_envs only: env has no num_envs setting to ignore, and
+    the evaluation seed default lives in RunConfig only."""
+    import pathlib
+
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import ConfigCompositionException
+
+    import spacemarl
+    from spacemarl.run import CONF_DIR
+    assert "num_envs" not in {f.name for f in __import__("dataclasses").fields(EnvConfig)}
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        assert compose(config_name="config", overrides=["budget.num_envs=8"]).budget.num_envs == 8
+        with pytest.raises(ConfigCompositionException):
+            compose(config_name="config", overrides=["env.num_envs=8"])
+    pkg = pathlib.Path(spacemarl.__file__).parent
+    hits = [p for p in pkg.rglob("*.py") if str(RunConfig.eval_seed) in p.read_text()]
+    assert [p.name for p in hits] == ["config.py"]
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):
