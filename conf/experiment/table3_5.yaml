@@ -6,6 +6,8 @@
 # budget.eval_episodes (100 at quick|thesis) scenarios (eval_seed), one row per scenario in
 # eval_episodes.json, from which the report computes the four improvement metrics of
 # equations 3.11-3.12, pairing the hidden and the sharing run of each seed.
+# Its ΔV column compares counts of non-null actions; the report prints each run's
+# burns_per_agent (non-null actions per agent and episode) beside it (SPEC 6).
 #   python -m spacemarl.run +experiment=table3_5 budget=quick
 defaults:
   - table3_base

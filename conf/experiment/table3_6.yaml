@@ -1,7 +1,9 @@
 # @package _global_
 # Thesis Table 3.6: SpaceMARL on cw rendezvous (3 agents, 3 obstacles) with observation noise
 # sigma (in L = km) on the own state of one of the 3 satellites (agent 0), one model per sigma.
-# eval_detail: per-agent control-action counts (the thesis's "ΔV per agent" row counts actions).
+# The thesis's "ΔV per agent" row counts control actions: the report prints burns_per_agent
+# (non-null actions per agent and episode) there and ΔV in m/s in an extra row (SPEC 6).
+# eval_detail: per-agent detail (summary.json "detail": burns, distance, reward per agent).
 #   python -m spacemarl.run +experiment=table3_6 budget=quick
 defaults:
   - table3_base

@@ -3,6 +3,8 @@
 # the thesis gives no values, only "above the minimum threshold"), typed as ordinary satellites.
 # Two satellites: the thesis's episode success (4 %) is about the product of its per-satellite
 # rates (37 % x 10 %), which fits a team of two. cw rendezvous, 3 obstacles.
+# "Control Action per Episode" is each satellite's burn count; the report adds the team's
+# burns_per_agent (SPEC 6).
 # Change the pair with env.noise_sigma=[0.3,0.8] (or sweep it: env.noise_sigma="[0.3,0.8],[0.5,1.0]").
 #   python -m spacemarl.run +experiment=tableA_3 budget=quick
 defaults:

@@ -56,6 +56,9 @@ class EnvConfig:
     reward_sharing: str = "team"
     goal_bonus: float = 5.0
     collision_penalty: float = 5.0
+    # Fuel price (SPEC 6; the thesis ignores fuel): subtracted from an agent's reward per non-null
+    # action, in the units of the distance term (L). 0: no fuel cost, as in the thesis.
+    fuel_per_burn: float = 0.0
     distance_clip_km: float = 2.0
     physics: str = "spec"
     ground_damping: float = 0.25
@@ -105,7 +108,7 @@ class EnvConfig:
                     "goal_radius_km", "agent_spawn_km", "target_spawn_km", "formation_radius_km", "contact_margin"):
             check_range(p + key, getattr(self, key), 0.0, low_inclusive=False)
         for key in ("goal_separation_km", "agent_separation_km", "goal_bonus", "collision_penalty",
-                    "distance_clip_km", "contact_force"):
+                    "fuel_per_burn", "distance_clip_km", "contact_force"):
             check_range(p + key, getattr(self, key), 0.0)
         check_range(p + "ground_damping", self.ground_damping, 0.0, 1.0)
         if len(self.noise_sigma) > self.n_agents:

@@ -125,7 +125,7 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
                    obs, feat, edge, edist,
                    score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                    collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                   distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
+                   fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
     """Observations of worlds lo..hi-1; with ``score``, also contacts, rewards, episode accumulators and
     done flags (returns how many worlds are done)."""
     e = state.shape[1]
@@ -217,6 +217,8 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
             else:
                 scratch[b, i, 4] = -shaped
             scratch[b, i, 4] -= collision_penalty * scratch[b, i, 3]
+            if action[b, i] > 0:
+                scratch[b, i, 4] -= fuel_per_burn  # SPEC 6 fuel price per non-null action
             total += scratch[b, i, 4]
             at_goal[b, i] = arrived_now
             if first:
@@ -239,12 +241,13 @@ def observe_serial(state, goals, goals_from_landmarks, n, noise, sigma, info_mod
                    obs, feat, edge, edist,
                    score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                    collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                   distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
+                   fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
     return _observe_worlds(0, state.shape[0], state, goals, goals_from_landmarks, n, noise, sigma, info_mode,
                            goal_keep, rho, obs, feat, edge, edist,
                            score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                            collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
-                           collision_penalty, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch)
+                           collision_penalty, fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode,
+                           done, scratch)
 
 
 @_compiled(parallel=True)
@@ -252,7 +255,7 @@ def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_m
                      obs, feat, edge, edist,
                      score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                      collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                     distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
+                     fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
     n_worlds = state.shape[0]
     chunk = (n_worlds + CHUNKS - 1) // CHUNKS
     n_done = 0
@@ -261,8 +264,8 @@ def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_m
                                   noise, sigma, info_mode, goal_keep, rho, obs, feat, edge, edist,
                                   score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
                                   collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
-                                  collision_penalty, distance_clip, team, reward, at_goal, steps_per_episode, done,
-                                  scratch)
+                                  collision_penalty, fuel_per_burn, distance_clip, team, reward, at_goal,
+                                  steps_per_episode, done, scratch)
     return n_done
 
 

@@ -73,6 +73,7 @@ class FusedStepper:
         self.rho, self.collision_dist, self.goal_radius = (self.np_dtype.type(x) for x in
                                                             (env.rho, env.collision_dist, env.goal_radius))
         self.goal_bonus, self.collision_penalty = float(cfg.goal_bonus), float(cfg.collision_penalty)
+        self.fuel_per_burn = float(cfg.fuel_per_burn)
         self.distance_clip = cfg.distance_clip_km / env.units.length_km
         self._empty_graph = (torch.zeros(0, n, e, 6, dtype=dt).numpy(), torch.zeros(0, n, e, dtype=torch.bool).numpy(),
                              torch.zeros(0, n, e, dtype=dt).numpy())
@@ -147,7 +148,8 @@ class FusedStepper:
                             self.goal_keep, self.rho, obs, *graph_np,
                             score, self.t, self.acc, self.comm, self.prev_contact, self.collide, self.agent_agent,
                             act, self.step_len, self.collision_dist, self.goal_radius, self.rendezvous,
-                            self.reward_variant, self.goal_bonus, self.collision_penalty, self.distance_clip,
+                            self.reward_variant, self.goal_bonus, self.collision_penalty, self.fuel_per_burn,
+                            self.distance_clip,
                             self.team, reward, self.at_goal, env.steps_per_episode, done, self.scratch)
         if not score:
             return agents, self.goal_dist, None

@@ -7,7 +7,7 @@ from tensordict import TensorDictBase
 METRIC_NAMES = (
     "success_rate", "success_end_rate", "episode_fraction", "collisions_per_agent",
     "collision_events_per_agent", "collision_episode_rate", "delta_v_per_agent_mps",
-    "distance_per_agent_m", "reward", "reward_per_agent", "connectivity", "comm_frequency",
+    "distance_per_agent_m", "burns_per_agent", "reward", "reward_per_agent", "connectivity", "comm_frequency",
 )
 # per-agent accumulator channels
 REACHED, FIRST_ARRIVAL, COLL_STEPS, COLL_EVENTS, BURNS, DISTANCE, REWARD, CONNECTED = range(8)
@@ -21,6 +21,7 @@ def episode_metrics(acc: torch.Tensor, comm_edges: torch.Tensor, at_goal: torch.
     reached = acc[..., REACHED] > 0
     arrival = torch.where(reached, acc[..., FIRST_ARRIVAL], torch.full_like(acc[..., 0], steps)) / steps
     coll = acc[..., COLL_STEPS]
+    burns = acc[..., BURNS].mean(-1)  # non-null actions per agent (SPEC 6)
     comm = comm_edges / (n * (n - 1) * steps) if n > 1 else torch.zeros_like(comm_edges)
     out = [
         reached.all(-1).to(acc.dtype),
@@ -29,8 +30,9 @@ def episode_metrics(acc: torch.Tensor, comm_edges: torch.Tensor, at_goal: torch.
         coll.mean(-1),
         acc[..., COLL_EVENTS].mean(-1),
         (coll.sum(-1) > 0).to(acc.dtype),
-        acc[..., BURNS].mean(-1) * delta_v_per_burn_mps,
+        burns * delta_v_per_burn_mps,
         acc[..., DISTANCE].mean(-1) * length_m,
+        burns,
         acc[..., REWARD].sum(-1),
         acc[..., REWARD].mean(-1),
         acc[..., CONNECTED].mean(-1) / steps,

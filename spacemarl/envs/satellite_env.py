@@ -308,7 +308,7 @@ class SatelliteEnv(EnvBase):
         contact_t = (self.dist_t < self.collision_dist) & self._collide_mask
         n_coll = contact_t.sum(1).T.to(self.dtype)
         at_goal = goal_dist < self.goal_radius
-        reward = self._reward(goal_dist, at_goal, n_coll)
+        reward = self._reward(goal_dist, at_goal, n_coll, action)
         self._accumulate(action, old_pos_t, at_goal, contact_t, n_coll, reward)
         team = reward.sum(-1, keepdim=True).expand(-1, n) if self.cfg.reward_sharing == "team" else reward
         return agents, team.unsqueeze(-1).contiguous(), at_goal
@@ -417,8 +417,10 @@ class SatelliteEnv(EnvBase):
         steps (clone it to keep a snapshot)."""
         return self._goal_pos
 
-    def _reward(self, d: torch.Tensor, at_goal: torch.Tensor, n_coll: torch.Tensor) -> torch.Tensor:
-        """Per-agent reward [B, N] from goal distances ``d`` (SPEC 3)."""
+    def _reward(self, d: torch.Tensor, at_goal: torch.Tensor, n_coll: torch.Tensor,
+                action: torch.Tensor) -> torch.Tensor:
+        """Per-agent reward [B, N] from goal distances ``d``, collisions and this step's ``action``
+        [B, N] (SPEC 3; SPEC 6 fuel price per non-null action)."""
         cfg = self.cfg
         if cfg.task == "rendezvous":
             bonus = torch.full_like(d, cfg.goal_bonus)
@@ -430,7 +432,10 @@ class SatelliteEnv(EnvBase):
         else:
             shaped = d.mean(-1, keepdim=True).clamp(max=cfg.distance_clip_km / self.units.length_km)
             r = -shaped.expand_as(d)
-        return r - cfg.collision_penalty * n_coll
+        r = r - cfg.collision_penalty * n_coll
+        if cfg.fuel_per_burn:
+            r = r - cfg.fuel_per_burn * (action > 0).to(r.dtype)
+        return r
 
     def _accumulate(self, action, old_pos_t, at_goal, contact_t, n_coll, reward) -> None:
         """Add this step to the per-agent episode accumulators (one fused add over all channels)."""

@@ -61,9 +61,17 @@ def _pair(key: str) -> Value:
     return lambda jobs: jobs["x"].summary["detail"]["connectivity_pairs"][key]
 
 
-def _actions_per_agent(jobs) -> float:
-    agents = jobs["x"].summary["detail"]["per_agent"]
-    return sum(a["actions"] for a in agents) / len(agents)
+def _fe_of(job: str, metric: str) -> Value:
+    return lambda jobs: jobs[job].summary["final_eval"][metric]
+
+
+# The unit of the thesis's ΔV (SPEC 6), noted under every table that prints a ΔV.
+DELTA_V_NOTE = ("ΔV: ours in m/s (SPEC 6: sum of burn delta-v, thrust / mass x dt per non-null action), with "
+                "burns_per_agent (non-null actions per agent and episode) beside it. The thesis says m/s (its "
+                "ΔV-per-agent metric, section 3.7), but its numbers cannot follow from its stated burn of 1 N over "
+                "a 30 s step (30 N s per burn: 0.19 m/s per episode would take a satellite of about 160 kg burning "
+                "once, about 3 t at the ~20 burns its Table 3.6 counts); its Table 3.6 and A.3 columns (19-22, "
+                "23-24) look like burn counts.")
 
 
 # ---------------------------------------------------------------- Table 3.5 (eqs 3.11-3.12)
@@ -139,13 +147,14 @@ INCLINATIONS = (0, 28, 45, 54, 63, 72, 81, 90)
 
 def _table3_3() -> Table:
     rows = [("Average reward", _fe("reward"), "{:.2f}"), ("Reward Standard deviation", _fe("reward_std"), "{:.2f}"),
-            ("Success Rates", _fe("success_rate", 100.0), "{:.0f}"), ("ΔV per agent", _fe("delta_v_per_agent_mps"), "{:.2f}")]
+            ("Success Rates", _fe("success_rate", 100.0), "{:.0f}"), ("ΔV per agent", _fe("delta_v_per_agent_mps"), "{:.2f}"),
+            ("Burns per agent (ours)", _fe("burns_per_agent"), "{:.1f}")]
     entries = [Entry(label, f"{i}°", {"x": {"env.inclination_deg": i}}, v, fmt) for label, v, fmt in rows
                for i in INCLINATIONS]
     return Table("table3_3", "Table 3.3: SpaceMARL with transfer from ground on cw_j2 by inclination "
                              "(3 agents, 3 obstacles, rendezvous)", entries,
                  ["Reward Standard deviation: std of the team reward over the evaluation episodes (ours: its "
-                  "mean ± std over seeds). ΔV per agent: ours in m/s (SPEC 6); the thesis prints no unit."])
+                  "mean ± std over seeds).", DELTA_V_NOTE])
 
 
 METHOD_COLUMNS = (("rmappo_global", "Global RMAPPO"), ("rmappo_local", "Local RMAPPO"), ("spacemarl", "Space MARL"))
@@ -154,13 +163,14 @@ SETUP_ROWS = (("rendezvous", "Rendezvous"), ("cluster", "Cluster Formation"), ("
 
 def _table3_4() -> Table:
     rows = [("T", _fe("episode_fraction"), "{:.2f}"), ("S%", _fe("success_rate", 100.0), "{:.0f}"),
-            ("ΔV per Agent", _fe("delta_v_per_agent_mps"), "{:.2f}"), ("Collisions", _fe("collisions_per_agent"), "{:.2f}"),
+            ("ΔV per Agent", _fe("delta_v_per_agent_mps"), "{:.2f}"),
+            ("Burns per Agent (ours)", _fe("burns_per_agent"), "{:.1f}"), ("Collisions", _fe("collisions_per_agent"), "{:.2f}"),
             ("Dist Traveled per Agent", _fe("distance_per_agent_m"), "{:.1f}")]
     entries = [Entry(f"{tl} | {label}", ml, {"x": {"setup": t, "method": m}}, v, fmt)
                for t, tl in SETUP_ROWS for label, v, fmt in rows for m, ml in METHOD_COLUMNS]
     return Table("table3_4", "Table 3.4: Global RMAPPO, Local RMAPPO and SpaceMARL on the three tasks "
                              "(rendezvous 3 agents / 3 obstacles, cluster 4 / 1, trailing 3 / 2)", entries,
-                 ["Collisions: SPEC 6 collisions_per_agent; ΔV per Agent in m/s; Dist Traveled per Agent in m."])
+                 ["Collisions: SPEC 6 collisions_per_agent; Dist Traveled per Agent in m.", DELTA_V_NOTE])
 
 
 T35_COLUMNS = (("collisions", "Number of collisions"), ("distance_remaining", "Distance remaining to go"),
@@ -172,12 +182,15 @@ def _table3_5() -> Table:
     entries = [Entry(row, label, cells, _improvement(key, stat), "{:.1f}%")
                for row, stat in (("Average Improvement", "mean"), ("Standard Deviation", "std"))
                for key, label in T35_COLUMNS]
+    entries += [Entry(f"Burns per agent, {name} (ours)", "ΔV", {name: sel}, _fe_of(name, "burns_per_agent"), "{:.1f}")
+                for name, sel in cells.items()]
     return Table("table3_5", "Table 3.5: improvement through goal sharing (hidden minus sharing), 2 satellites "
                              "on crossing paths, fixed seeded scenario set", entries,
                  ["Per scenario i: collisions h_i - s_i (x100%); distance remaining (h_final - s_final) / "
                   "shortest path (eq 3.11); distance traveled (h_sum - s_sum) / s_sum (eq 3.12); ΔV (h - s) / s "
                   "on the counts of non-zero actions. Average / Standard Deviation are over the scenarios of "
-                  "one seed; ours is their mean ± std over seeds (hidden and sharing runs paired by seed)."])
+                  "one seed; ours is their mean ± std over seeds (hidden and sharing runs paired by seed). "
+                  "Burns per agent: SPEC 6 burns_per_agent of each run, the counts that ΔV compares.", DELTA_V_NOTE])
 
 
 SIGMAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
@@ -185,13 +198,14 @@ SIGMAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 def _table3_6() -> Table:
     rows = [("Average Reward", _fe("reward"), "{:.2f}"), ("Reward Std", _fe("reward_std"), "{:.2f}"),
-            ("Success Rates", _fe("success_rate", 100.0), "{:.0f}"), ("ΔV per agent", _actions_per_agent, "{:.1f}"),
+            ("Success Rates", _fe("success_rate", 100.0), "{:.0f}"), ("ΔV per agent", _fe("burns_per_agent"), "{:.1f}"),
             ("ΔV per agent [m/s] (ours)", _fe("delta_v_per_agent_mps"), "{:.2f}")]
     entries = [Entry(label, f"{s}", {"x": {"env.noise_sigma": [s]}}, v, fmt) for label, v, fmt in rows for s in SIGMAS]
     return Table("table3_6", "Table 3.6: observation noise sigma on one of 3 satellites", entries,
                  ["ΔV per agent: the thesis's numbers (19-22) are counts of control actions per agent and episode "
                   "(its text: 'the number of control actions used throughout an episode on average for each agent'); "
-                  "ours in that row are the same count; the m/s value is in the extra row. sigma in km (L)."])
+                  "ours in that row are the same count (SPEC 6 burns_per_agent); the m/s value is in the extra row. "
+                  "sigma in km (L).", DELTA_V_NOTE])
 
 
 T37_SIGMAS = (1.0, 0.5, 0.1)
@@ -225,11 +239,13 @@ def _table_a3() -> Table:
                 for i, col in enumerate(("Satellite Noise σ1", "Satellite Noise σ2"))]
     entries += [Entry("Total | Average Reward per Episode", "Episode", {"x": {}}, _fe("reward"), "{:.2f}"),
                 Entry("Total | Number Col per Episode", "Episode", {"x": {}}, _fe("collisions_per_agent"), "{:.2f}"),
-                Entry("Total | Success Rate", "Episode", {"x": {}}, _fe("success_rate", 100.0), "{:.0f}")]
+                Entry("Total | Success Rate", "Episode", {"x": {}}, _fe("success_rate", 100.0), "{:.0f}"),
+                Entry("Total | Burns per agent (ours)", "Episode", {"x": {}}, _fe("burns_per_agent"), "{:.1f}")]
     return Table("tableA_3", "Table A.3: two noisy satellites with different sigma (sigma1 < sigma2), rendezvous",
                  entries,
                  ["Satellite σ1 is agent 0, σ2 agent 1 (env.noise_sigma). Number Col per Episode: SPEC 6 "
-                  "collisions_per_agent."])
+                  "collisions_per_agent. Control Action per Episode: that satellite's non-null actions (burns) per "
+                  "episode; Burns per agent: their mean over the team (SPEC 6 burns_per_agent).", DELTA_V_NOTE])
 
 
 FIG_METHODS = (("spacemarl", "SpaceMARL"), ("spacemarl_transfer", "SpaceMARL (transfer)"),

@@ -82,6 +82,7 @@ def test_backends_agree(dynamics, task, info_mode):
     dict(dynamics="ground", n_agents=5, n_obstacles=4, sensing_radius_km=2.0),  # many contacts and edges
     dict(n_agents=1, n_obstacles=0),
     dict(collision_distance_km=0.6, agent_separation_km=0.0, goal_separation_km=0.0),  # collisions every step
+    dict(fuel_per_burn=0.3, reward_variant="piecewise"),  # a fuel price on every burn (SPEC 6)
 ])
 def test_backends_agree_on_variants(variant):
     kw = dict(dynamics="cw", task="rendezvous", info_mode="graph", n_agents=3, n_obstacles=3) | variant

@@ -13,6 +13,8 @@ from spacemarl.errors import ConfigError
     (dict(info_mode="full"), "local, global, graph"),
     (dict(noise_sigma=[0.1, 0.1, 0.1, 0.1]), "noise_sigma"),
     (dict(obstacle_motion="wild"), "fixed, natural"),
+    (dict(fuel_per_burn=-0.1), "env.fuel_per_burn=-0.1 is out of range; valid: >= 0"),
+    (dict(fuel_per_burn=float("nan")), "env.fuel_per_burn=nan"),
 ])
 def test_bad_values_name_key_value_and_choices(kwargs, needle):
     with pytest.raises(ConfigError, match=None) as e:

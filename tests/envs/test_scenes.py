@@ -1,6 +1,8 @@
-"""Hand-built scenes with known answers: collisions, arrival, matching, rewards, delta-v, distance."""
+"""Hand-built scenes with known answers: collisions, arrival, matching, rewards, delta-v, burns,
+distance, fuel price."""
 import math
 
+import pytest
 import torch
 
 from spacemarl.envs import make_env
@@ -9,6 +11,7 @@ from .helpers import run_episode, step
 
 F64 = torch.float64
 FAR = [[[0.0, 0.0]]]
+BACKENDS = ("numba", "torch")
 
 
 def test_two_agents_in_contact_count_one_collision_each():
@@ -141,3 +144,65 @@ def test_natural_obstacles_follow_drift_free_orbits():
     t = env.steps_per_episode * 30.0
     x0 = p0[..., 0]
     assert torch.allclose(p1[..., 0], x0 * math.cos(n * t), atol=1e-9)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_burns_per_agent_counts_non_null_actions(backend):
+    env = make_env("cw", n_agents=2, n_obstacles=0, num_envs=1, dtype=F64, episode_length=5, backend=backend)
+    env.reset()
+    seq = [[1, 0], [0, 0], [3, 4], [2, 0], [0, 0]]  # agent 0 burns 3 times, agent 1 once
+    _, m = run_episode(env, lambda k: [seq[k]])
+    assert float(m["burns_per_agent"]) == 2.0
+    assert math.isclose(float(m["delta_v_per_agent_mps"]), 2.0 * 30.0 / 18.0, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("sharing", ["individual", "team"])
+def test_fuel_price_costs_exactly_fuel_per_burn_per_burn(backend, sharing):
+    """Three agents on their goals earn +5 each whether they burn or not (one burn moves an agent
+    25 m, inside the 50 m goal radius): burning costs exactly fuel_per_burn per burn."""
+    goals = [[[0.3, 0.0], [-0.3, 0.0], [0.0, 0.4]]]
+    fuel = 0.25
+    env = make_env("cw", n_agents=3, n_obstacles=0, num_envs=1, dtype=F64, episode_length=1, fuel_per_burn=fuel,
+                   reward_sharing=sharing, backend=backend)
+    rewards, metrics = [], []
+    for actions in ([[0, 0, 0]], [[1, 0, 3]]):
+        env.reset()
+        env.set_physical_state(agent_pos=goals, agent_vel=torch.zeros(1, 3, 2), landmark_pos=goals)
+        outs, m = run_episode(env, lambda k: actions)
+        assert float(m["success_end_rate"]) == 1.0  # every agent at its goal, burning or not
+        rewards.append(outs[0]["next", "agents", "reward"][0, :, 0])
+        metrics.append(m)
+    burns = torch.tensor([1.0, 0.0, 1.0], dtype=F64)
+    team = sharing == "team"
+    assert torch.equal(rewards[0], torch.full((3,), 15.0 if team else 5.0, dtype=F64))  # no burn, no cost
+    assert torch.equal(rewards[0] - rewards[1], fuel * (burns.sum().expand(3) if team else burns))
+    assert float(metrics[0]["reward"] - metrics[1]["reward"]) == fuel * 2  # episode reward: the team sum
+    assert math.isclose(float(metrics[1]["burns_per_agent"]), 2 / 3)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("task,sharing", [("rendezvous", "individual"), ("cluster", "team")])
+def test_fuel_price_over_an_episode_is_fuel_per_burn_times_burns(backend, task, sharing):
+    """Same scene, same actions, with and without a fuel price: rewards differ by the price of the burns."""
+    fuel, b, n = 0.2, 6, 4
+    kw = dict(dynamics="cw", task=task, n_agents=n, n_obstacles=2, num_envs=b, seed=1, dtype=F64,
+              reward_sharing=sharing, backend=backend)
+    priced, free = make_env(fuel_per_burn=fuel, **kw), make_env(**kw)
+    priced.reset()
+    free.reset()
+    assert torch.equal(priced.state, free.state)
+    gen = torch.Generator().manual_seed(3)
+    actions = torch.randint(0, 5, (priced.steps_per_episode, b, n), generator=gen)
+    outs_p, m_p = run_episode(priced, lambda k: actions[k])
+    outs_f, m_f = run_episode(free, lambda k: actions[k])
+    for k in range(priced.steps_per_episode):
+        cost = fuel * (actions[k] > 0).to(F64)  # [B, N]
+        if sharing == "team":
+            cost = cost.sum(-1, keepdim=True).expand(b, n)
+        diff = outs_f[k]["next", "agents", "reward"][..., 0] - outs_p[k]["next", "agents", "reward"][..., 0]
+        torch.testing.assert_close(diff, cost, rtol=0, atol=1e-12)
+    burns = (actions > 0).to(F64).sum(0)  # [B, N] per episode
+    torch.testing.assert_close(m_f["reward"] - m_p["reward"], fuel * burns.sum(-1), rtol=0, atol=1e-10)
+    torch.testing.assert_close(m_p["burns_per_agent"], burns.mean(-1), rtol=0, atol=0)
+    torch.testing.assert_close(m_p["burns_per_agent"], m_f["burns_per_agent"], rtol=0, atol=0)

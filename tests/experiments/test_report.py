@@ -27,7 +27,8 @@ def make_job(sweep, overrides, summary=None, error=None, experiment="table3_3"):
 
 def fe(reward, success=0.5):
     return {"final_eval": {"reward": reward, "reward_std": 1.0, "success_rate": success,
-                           "delta_v_per_agent_mps": 0.2, "episodes": 8}, "frames": 10, "wall_time_s": 1.0}
+                           "delta_v_per_agent_mps": 0.2, "burns_per_agent": 1.5, "episodes": 8}, "frames": 10,
+            "wall_time_s": 1.0}
 
 
 def rows(sweep):
@@ -106,6 +107,27 @@ def test_thesis_values_cover_every_printed_cell():
         for r, c in printed:
             assert not math.isnan(parse_printed(values[name][r][c])), (name, r, c)
     assert values["table3_6"]["Average Reward"]["1.0"] == "25.965"  # exactly as printed
+
+
+def test_delta_v_is_printed_with_burns_per_agent_and_its_unit_explained(tmp_path):
+    for name, table in TABLES.items():
+        if any("ΔV" in e.row or "ΔV" in e.column for e in table.entries):
+            notes = " ".join(table.notes)
+            assert "burns_per_agent" in notes and "m/s" in notes and "no unit" not in notes, name
+    t34 = {e.row for e in TABLES["table3_4"].entries}
+    assert all(f"{g} | Burns per Agent (ours)" in t34 for g in ("Rendezvous", "Cluster Formation", "Trailing Formation"))
+    assert {e.row for e in TABLES["table3_5"].entries if e.column == "ΔV"} >= {
+        "Burns per agent, hidden (ours)", "Burns per agent, sharing (ours)"}
+    s33, s36 = tmp_path / "t33", tmp_path / "t36"
+    make_job(s33, ["env.inclination_deg=0", "seed=0"], fe(1.0))
+    make_job(s36, ["env.noise_sigma=[0.1]", "seed=0"], fe(1.0), experiment="table3_6")
+    write_report(s33)
+    write_report(s36)
+    r33, r36 = rows(s33), rows(s36)
+    assert float(r33[("ΔV per agent", "0°")]["ours_mean"]) == 0.2  # m/s, beside the thesis's 0.19
+    assert float(r33[("Burns per agent (ours)", "0°")]["ours_mean"]) == 1.5
+    assert float(r36[("ΔV per agent", "0.1")]["ours_mean"]) == 1.5  # the thesis's row counts burns (19-22)
+    assert float(r36[("ΔV per agent [m/s] (ours)", "0.1")]["ours_mean"]) == 0.2
 
 
 def _episodes(final, start, dist, actions, coll):

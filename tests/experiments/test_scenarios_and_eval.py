@@ -6,7 +6,7 @@ import torch
 from spacemarl.config import METHODS, SETUPS, _seed_list
 from spacemarl.envs import EnvConfig, make_env
 from spacemarl.errors import ConfigError
-from spacemarl.training.evaluation import evaluate
+from spacemarl.training.evaluation import evaluate, format_table
 from spacemarl.training.extra_eval import evaluate_detailed, team_config
 from spacemarl.training.policy import RandomPolicy
 
@@ -44,6 +44,8 @@ def test_detailed_evaluation_matches_evaluate_and_splits_classes():
     assert abs(sum(rows["metrics"]["reward"]) / 12 - plain["reward"]) < 1e-9  # the same episodes
     per_agent_dv = sum(a["actions"] for a in detail["per_agent"]) / 3 * (1.0 / 18.0 * 30.0)
     assert abs(per_agent_dv - plain["delta_v_per_agent_mps"]) < 1e-6
+    assert abs(sum(a["actions"] for a in detail["per_agent"]) / 3 - plain["burns_per_agent"]) < 1e-9
+    assert "burns_per_agent" in format_table(plain)  # the evaluation table prints it
     assert detail["per_class"]["noisy"]["count"] == 1 and detail["per_class"]["clean"]["count"] == 2
     assert set(detail["connectivity_pairs"]) == {"clean-clean", "clean-noisy"}
     clean = detail["per_class"]["clean"]["reward"]
