@@ -13,10 +13,10 @@ import time
 
 import torch
 
-from spacemarl.algorithms.mappo import MAPPOTrainer
-from spacemarl.config import AlgorithmConfig, BudgetConfig, LoggerConfig, ModelConfig, RunConfig, validate
+from spacemarl.algorithms.mappo import MAPPOConfig
+from spacemarl.config import BudgetConfig, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import EnvConfig
-from spacemarl.training.ppo_update import compute_advantages, critic_values, ppo_update
+from spacemarl.training.experiment import Experiment
 from spacemarl.training.rollout import collect
 from spacemarl.utils.allocator import tune_allocator
 
@@ -24,23 +24,22 @@ from spacemarl.utils.allocator import tune_allocator
 def measure(algorithm: str, n_agents: int, iterations: int, epochs: int, num_envs: int) -> tuple[float, float, float]:
     model, info = ("graph", "graph") if algorithm == "spacemarl" else ("mlp", "global")
     cfg = validate(RunConfig(env=EnvConfig(n_agents=n_agents, info_mode=info),
-                             algorithm=AlgorithmConfig(name=algorithm, ppo_epochs=epochs),
+                             algorithm=MAPPOConfig(name=algorithm, ppo_epochs=epochs),
                              model=ModelConfig(name=model), budget=BudgetConfig(num_envs=num_envs),
                              logger=LoggerConfig(backends=[], progress_bar=False), run_dir=tempfile.mkdtemp()))
-    tr, a = MAPPOTrainer(cfg), cfg.algorithm
+    ex = Experiment(cfg)
+    algo = ex.algorithm
     t_collect = t_update = 0.0
     for k in range(iterations + 1):
         t0 = time.perf_counter()
-        data = collect(tr.env, tr.actor, tr.obs_keys, tr.episodes_per_iter, tr.sample_gen)
+        data = collect(ex.env, algo.collection_policy(), ex.episodes_per_iter, algo.stored_keys)
         t1 = time.perf_counter()
-        values, h = critic_values(tr.critic, data, tr.obs_keys, a.chunk_length)
-        compute_advantages(data, values, tr.normalizer, a.gamma, a.gae_lambda)
-        ppo_update(data, h, tr.actor, tr.critic, tr.loss, tr.optimizer, tr.obs_keys, a, tr.minibatch_gen)
+        algo.update(data)
         t2 = time.perf_counter()
         if k > 0:  # the first iteration warms up
             t_collect += t1 - t0
             t_update += t2 - t1
-    frames = iterations * tr.frames_per_iter
+    frames = iterations * ex.frames_per_iter
     return frames / (t_collect + t_update), frames / t_collect, frames / t_update
 
 

@@ -5,44 +5,17 @@ Hydra YAML files under ``conf/`` only choose group options and override these de
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS, EnvConfig
 from spacemarl.errors import ConfigError, check_choice, check_range
 
-ALGORITHMS = ("random", "spacemarl", "rmappo")  # built in; more register in spacemarl.algorithms
 MODELS = ("graph", "mlp")
 GRAPH_BACKENDS = ("dense", "pyg")
 LOGGERS = ("csv", "wandb", "tensorboard")
-
-
-@dataclass
-class AlgorithmConfig:
-    """Recurrent MAPPO hyperparameters (SPEC 5); ``name`` picks the learner."""
-
-    name: str = "spacemarl"
-    lr: float = 7e-4
-    adam_eps: float = 1e-5
-    ppo_epochs: int = 10
-    num_minibatches: int = 1
-    clip_epsilon: float = 0.2
-    entropy_coeff: float = 0.01
-    value_loss_coeff: float = 1.0
-    huber_delta: float = 10.0
-    clip_value: bool = True
-    max_grad_norm: float = 10.0
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    chunk_length: int = 10
-    # Whole episodes collected in every world per iteration (all worlds reset together); the
-    # rollout is episodes_per_iteration x episode length steps and chunk_length must divide it.
-    episodes_per_iteration: int = 2
-    value_normalization: bool = True
-    # Value-normaliser moments decay by beta per sample (beta**batch per update: MAPPO's ValueNorm
-    # with per_element_update=True, what our measured runs use); false: beta per update (MAPPO's default).
-    value_norm_per_element: bool = True
-    normalize_advantage: bool = True
 
 
 @dataclass
@@ -84,8 +57,10 @@ class LoggerConfig:
 
 @dataclass
 class RunConfig:
-    env: EnvConfig = field(default_factory=EnvConfig)
-    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    # env: the config dataclass of an env family (EnvConfig: satellite); algorithm: the config
+    # dataclass of a registered algorithm (spacemarl.algorithms); both chosen by their group.
+    env: Any = MISSING
+    algorithm: Any = MISSING
     model: ModelConfig = field(default_factory=ModelConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
@@ -111,18 +86,16 @@ class RunConfig:
 def validate(cfg: RunConfig) -> RunConfig:
     """Cross-field checks that a single dataclass field cannot express."""
     cfg.env.validate()
-    from spacemarl.algorithms import available
-    check_choice("algorithm", cfg.algorithm.name, ["random", *available()])
+    from spacemarl.algorithms import algorithm_entry
+    cls, config_cls = algorithm_entry(cfg.algorithm.name)
+    if not isinstance(cfg.algorithm, config_cls):
+        raise ConfigError(f"algorithm={cfg.algorithm.name!r} takes a {config_cls.__name__}, got "
+                          f"{type(cfg.algorithm).__name__}; choose the algorithm with its group (algorithm=name)")
     check_choice("model", cfg.model.name, MODELS)
     check_choice("model.graph_backend", cfg.model.graph_backend, GRAPH_BACKENDS)
     for b in cfg.logger.backends:
         check_choice("logger.backends[]", b, LOGGERS)
     check_choice("logger.wandb_mode", cfg.logger.wandb_mode, ("auto", "online", "offline", "disabled"))
-    a = cfg.algorithm
-    for key in ("lr", "clip_epsilon", "gamma", "gae_lambda"):
-        check_range(f"algorithm.{key}", getattr(a, key), 0.0, 1.0, low_inclusive=False)
-    for key in ("ppo_epochs", "num_minibatches", "chunk_length", "episodes_per_iteration"):
-        check_range(f"algorithm.{key}", getattr(a, key), 1)
     check_range("budget.total_frames", cfg.budget.total_frames, 1)
     if cfg.pretrain_dynamics:
         check_choice("pretrain_dynamics", cfg.pretrain_dynamics, DYNAMICS)
@@ -130,14 +103,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     check_range("budget.num_envs", cfg.budget.num_envs, 1)
     check_range("budget.eval_episodes", cfg.budget.eval_episodes, 1)
     check_range("budget.eval_every", cfg.budget.eval_every, 1)
-    if a.name == "spacemarl" and cfg.model.name != "graph":
-        raise ConfigError(f"algorithm=spacemarl needs model=graph, got model={cfg.model.name}; "
-                          "use algorithm=rmappo for model=mlp")
-    if cfg.model.name == "graph" and a.name != "random" and cfg.env.info_mode != "graph":
-        raise ConfigError(f"model=graph needs info_mode=graph, got info_mode={cfg.env.info_mode}; "
-                          "valid with model=mlp: local, global")
-    if a.name == "rmappo" and cfg.model.name == "mlp" and cfg.env.info_mode == "graph":
-        raise ConfigError("algorithm=rmappo model=mlp needs info_mode=local or info_mode=global, got graph")
+    cls.validate(cfg)
     check_range("seeds", cfg.seeds, 0)
     for m in cfg.eval_n_agents:
         check_range("eval_n_agents[]", m, 1)
@@ -145,11 +111,6 @@ def validate(cfg: RunConfig) -> RunConfig:
             and any(m != cfg.env.n_agents for m in cfg.eval_n_agents):
         raise ConfigError(f"eval_n_agents={list(cfg.eval_n_agents)} needs a policy that takes any team size "
                           "(model=graph or info_mode=local); info_mode=global observations grow with n_agents")
-    steps = a.episodes_per_iteration * cfg.env.steps_per_episode
-    if steps % a.chunk_length and cfg.model.recurrent and a.name != "random":
-        raise ConfigError(f"algorithm.chunk_length={a.chunk_length} must divide the rollout of "
-                          f"algorithm.episodes_per_iteration={a.episodes_per_iteration} x {cfg.env.steps_per_episode} "
-                          f"steps = {steps}")
     return cfg
 
 
@@ -163,15 +124,8 @@ BUDGETS = {
 }
 
 # Learner variants of the thesis's comparisons (Table 3.1, Figure 3.3, Table 3.4): `method=<name>`
-# sets the algorithm, the model, the information mode and the ground pre-training together.
-METHODS = {
-    "spacemarl": {"algorithm": "spacemarl", "model": "graph", "info_mode": "graph", "pretrain_dynamics": ""},
-    "spacemarl_transfer": {"algorithm": "spacemarl", "model": "graph", "info_mode": "graph",
-                           "pretrain_dynamics": "ground"},
-    "rmappo_global": {"algorithm": "rmappo", "model": "mlp", "info_mode": "global", "pretrain_dynamics": ""},
-    "rmappo_local": {"algorithm": "rmappo", "model": "mlp", "info_mode": "local", "pretrain_dynamics": ""},
-    "random": {"algorithm": "random", "model": "graph", "info_mode": "graph", "pretrain_dynamics": ""},
-}
+# (conf/method/<name>.yaml) sets the algorithm, the model, the information mode and the ground
+# pre-training together.
 # The teams of thesis Table 3.4 (task, agents, obstacles): `setup=<name>`.
 SETUPS = {
     "rendezvous": {"task": "rendezvous", "n_agents": 3, "n_obstacles": 3},
@@ -207,14 +161,15 @@ def register_configs() -> None:
     """Register the schema and every group option in Hydra's ConfigStore."""
     cs = ConfigStore.instance()
     cs.store(name="base", node=RunConfig)
-    for d in DYNAMICS:
-        cs.store(group="env", name=d, node={"dynamics": d}, package="env")
+    for d in DYNAMICS:  # the satellite env family, one option per dynamics model
+        cs.store(group="env", name=d, node=EnvConfig(dynamics=d))
     for t in TASKS:
         cs.store(group="task", name=t, node={"task": t}, package="env")
     for m in INFO_MODES:
         cs.store(group="info_mode", name=m, node={"info_mode": m}, package="env")
-    for a in ALGORITHMS:
-        cs.store(group="algorithm", name=a, node=AlgorithmConfig(name=a))
+    from spacemarl.algorithms import config_classes
+    for schema, config_cls in config_classes().items():  # conf/algorithm/<name>.yaml build on these
+        cs.store(group="algorithm", name=schema, node=config_cls)
     cs.store(group="model", name="graph", node=ModelConfig(name="graph"))
     cs.store(group="model", name="mlp", node=ModelConfig(name="mlp"))
     for name, b in BUDGETS.items():
@@ -223,10 +178,6 @@ def register_configs() -> None:
         cs.store(group="logger", name=lg, node=LoggerConfig(backends=[lg]))
     cs.store(group="logger", name="all", node=LoggerConfig(backends=list(LOGGERS)))
     cs.store(group="logger", name="none", node=LoggerConfig(backends=[]))
-    for name, m in METHODS.items():
-        cs.store(group="method", name=name, package="_global_",
-                 node={"algorithm": {"name": m["algorithm"]}, "model": {"name": m["model"]},
-                       "env": {"info_mode": m["info_mode"]}, "pretrain_dynamics": m["pretrain_dynamics"]})
     for name, su in SETUPS.items():
         cs.store(group="setup", name=name, package="_global_", node={"env": dict(su)})
     register_resolvers()

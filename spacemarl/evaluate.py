@@ -11,12 +11,11 @@ from dataclasses import fields, replace
 
 import torch
 
-from spacemarl.config import ModelConfig
-from spacemarl.envs import EnvConfig, SatelliteEnv
+from spacemarl.algorithms import algorithm_entry
+from spacemarl.envs import EnvConfig, build_env
 from spacemarl.errors import ConfigError
-from spacemarl.training.checkpoint import load_checkpoint, load_weights
-from spacemarl.training.evaluation import evaluate, format_table
-from spacemarl.training.policy import GreedyActorPolicy
+from spacemarl.training.checkpoint import load_checkpoint
+from spacemarl.training.evaluation import evaluate, format_table, run_episodes
 
 OPTIONS = {"checkpoint": str, "n_agents": int, "n_obstacles": int, "episodes": int, "seed": int, "render": str}
 
@@ -37,20 +36,11 @@ def parse_args(argv: list[str]) -> dict:
 
 
 def load_policy(path: str, env_cfg: EnvConfig):
-    """Actor from a checkpoint, checked against the env it will act in."""
-    from spacemarl.models import build_actor_critic
+    """The greedy policy of a checkpoint, checked against the env it will act in."""
     ck = load_checkpoint(path)
-    model_cfg = ModelConfig(**ck["model"])
-    probe = SatelliteEnv(env_cfg, num_envs=1, seed=0)
-    obs_dim = probe.observation_spec["agents", "observation"].shape[-1]
-    if obs_dim != ck["obs_dim"]:
-        raise ConfigError(f"checkpoint {path!r} was trained on observations of size {ck['obs_dim']}, this env gives "
-                          f"{obs_dim} (info_mode={env_cfg.info_mode}, n_agents={env_cfg.n_agents}); "
-                          "global observations fix the number of entities")
-    actor, _ = build_actor_critic(model_cfg, obs_dim=obs_dim, n_agents=env_cfg.n_agents)
-    load_weights(actor, ck["actor"], "actor", path)
-    actor.eval()
-    return actor, ck
+    cls, _ = algorithm_entry(ck["algorithm_name"])
+    probe = build_env(env_cfg, num_envs=1, seed=0)
+    return cls.policy_from_state({**ck["algorithm"], "seed": ck["config"]["seed"]}, probe), ck
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -61,21 +51,17 @@ def main(argv: list[str] | None = None) -> dict:
         env_cfg = EnvConfig(**{k: v for k, v in ck["config"]["env"].items() if k in names})
         changes = {k: args[k] for k in ("n_agents", "n_obstacles") if k in args}
         env_cfg = replace(env_cfg, **changes).validate()
-        actor, ck = load_policy(args["checkpoint"], env_cfg)
+        policy, ck = load_policy(args["checkpoint"], env_cfg)
     except ConfigError as e:
         print(f"spacemarl.evaluate: {e}", file=sys.stderr)
         sys.exit(2)
-    policy = GreedyActorPolicy(actor)
     seed = args.get("seed", ck["config"]["eval_seed"])
     summary = evaluate(policy, env_cfg, args.get("episodes", 100), seed)
-    print(format_table(summary, title=f"{args['checkpoint']} on N={env_cfg.n_agents}, M={env_cfg.n_obstacles}"))
+    env = build_env(env_cfg, num_envs=1, seed=seed)
+    print(format_table(summary, env.metric_names,
+                       title=f"{args['checkpoint']} on N={env_cfg.n_agents}, M={env_cfg.n_obstacles}"))
     if "render" in args:
-        env = SatelliteEnv(env_cfg, num_envs=1, seed=seed)
-        td = env.reset()
-        h = policy.initial_state(1, env.n_agents)
-        for _ in range(env.steps_per_episode):
-            action, h = policy.act(td, h, greedy=True)
-            td = env.step(td.set(("agents", "action"), action))["next"]
+        run_episodes(policy, env)
         print(f"rendered: {env.render_episode(args['render'])}")
     return summary
 

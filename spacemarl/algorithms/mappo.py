@@ -1,156 +1,250 @@
-"""Recurrent MAPPO with shared parameters: SpaceMARL (graph model) and RMAPPO (MLP baselines).
+"""Recurrent MAPPO with shared parameters per agent group: SpaceMARL (graph model), RMAPPO (MLP).
 
-The loop: collect whole episodes from every world -> critic values -> GAE -> PPO epochs over
-chunks -> log, evaluate every ``budget.eval_every`` iterations, checkpoint atomically.
+One update, top to bottom: critic values over the episodes -> masked GAE per group -> value
+normalisation -> ``ppo_epochs`` passes over chunks of ``chunk_length`` steps (recurrent state
+from the rollout at each chunk start), each a clipped-surrogate + entropy + clipped Huber value
+loss over live entries only. The model comes from the ``model`` group (SPEC 5).
 """
 from __future__ import annotations
 
-import time
-from dataclasses import asdict
-from pathlib import Path
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
-from tqdm import tqdm
+from tensordict import TensorDict
+from torch import nn
 
 from spacemarl.algorithms import register_algorithm
-from spacemarl.config import RunConfig
-from spacemarl.envs import METRIC_NAMES, SatelliteEnv, env_from_config
+from spacemarl.algorithms.base import Algorithm, AlgorithmConfig
+from spacemarl.errors import ConfigError, check_range
 from spacemarl.models import build_actor_critic
-from spacemarl.training.checkpoint import CHECKPOINT_NAME, load_checkpoint, load_weights, save_checkpoint
-from spacemarl.training.evaluation import evaluate
-from spacemarl.training.loggers import make_logger
-from spacemarl.training.policy import GreedyActorPolicy
-from spacemarl.training.ppo_update import compute_advantages, critic_values, make_ppo_loss, ppo_update
-from spacemarl.training.rollout import collect
+from spacemarl.training.checkpoint import load_weights
+from spacemarl.training.policy import ActorPolicy, n_actions_of
+from spacemarl.training.ppo_update import (TrainingError, masked_gae, masked_mean, masked_normalize, policy_loss,
+                                           value_loss)
 from spacemarl.training.value_norm import IdentityNormalizer, ValueNormalizer
 
 GRAPH_KEYS = ["observation", "node_features", "node_type", "edge_mask", "edge_dist"]
+MASK_KEYS = ["active", "valid"]
+
+
+@dataclass
+class MAPPOConfig(AlgorithmConfig):
+    """Recurrent MAPPO hyperparameters (SPEC 5, thesis Appendix A)."""
+
+    name: str = "mappo"
+    lr: float = 7e-4
+    adam_eps: float = 1e-5
+    ppo_epochs: int = 10
+    num_minibatches: int = 1
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 0.01
+    value_loss_coeff: float = 1.0
+    huber_delta: float = 10.0
+    clip_value: bool = True
+    max_grad_norm: float = 10.0
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    chunk_length: int = 10
+    # Whole episodes collected in every world per iteration (all worlds reset together); the
+    # rollout is episodes_per_iteration x episode length steps and chunk_length must divide it.
+    episodes_per_iteration: int = 2
+    value_normalization: bool = True
+    # Value-normaliser moments decay by beta per sample (beta**batch per update: MAPPO's ValueNorm
+    # with per_element_update=True, what our measured runs use); false: beta per update (MAPPO's default).
+    value_norm_per_element: bool = True
+    normalize_advantage: bool = True
 
 
 def obs_keys_for(model_name: str) -> list[str]:
     return GRAPH_KEYS if model_name == "graph" else ["observation"]
 
 
-class MAPPOTrainer:
-    """One training run; ``run()`` returns (final evaluation summary, frames)."""
+def _groups(env) -> list[str]:
+    return list(getattr(env, "group_map", {"agents": None}))
 
-    def __init__(self, cfg: RunConfig):
-        self.cfg = cfg
-        a, b = cfg.algorithm, cfg.budget
-        self.run_dir = Path(cfg.run_dir)
-        self.env: SatelliteEnv = env_from_config(cfg.env, num_envs=b.num_envs, seed=cfg.seed, device=cfg.device)
-        self.episodes_per_iter = a.episodes_per_iteration
-        self.frames_per_iter = b.num_envs * self.episodes_per_iter * self.env.steps_per_episode
-        self.iterations = max(1, b.total_frames // self.frames_per_iter)
+
+@register_algorithm("mappo", MAPPOConfig)
+@register_algorithm("spacemarl", MAPPOConfig)
+@register_algorithm("rmappo", MAPPOConfig)
+class MAPPO(Algorithm):
+    """One actor, critic and value normaliser per agent group; one Adam over all of them."""
+
+    def __init__(self, cfg: Any, env: Any, device: torch.device):
+        super().__init__(cfg, env, device)
+        a = cfg.algorithm
+        self.a = a
+        self.episodes_per_iteration = a.episodes_per_iteration
+        self.groups = _groups(env)
         self.obs_keys = obs_keys_for(cfg.model.name)
-        obs_dim = self.env.observation_spec["agents", "observation"].shape[-1]
-        torch.manual_seed(cfg.seed)
-        self.actor, self.critic = build_actor_critic(cfg.model, obs_dim=obs_dim, n_agents=self.env.n_agents)
-        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.actors, self.critics, self.normalizers = nn.ModuleDict(), nn.ModuleDict(), nn.ModuleDict()
+        self.obs_dims: dict[str, int] = {}
+        for g in self.groups:
+            obs_dim = env.observation_spec[g, "observation"].shape[-1]
+            n = env.observation_spec[g, "observation"].shape[-2]
+            self.obs_dims[g] = obs_dim
+            actor, critic = build_actor_critic(cfg.model, obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n)
+            self.actors[g], self.critics[g] = actor.to(device), critic.to(device)
+            self.normalizers[g] = (ValueNormalizer(per_element=a.value_norm_per_element) if a.value_normalization
+                                   else IdentityNormalizer()).to(device)
+        params = list(self.actors.parameters()) + list(self.critics.parameters())
         self.optimizer = torch.optim.Adam(params, lr=a.lr, eps=a.adam_eps)
-        self.normalizer = (ValueNormalizer(per_element=a.value_norm_per_element) if a.value_normalization
-                           else IdentityNormalizer())
-        self.loss = make_ppo_loss(self.actor, self.obs_keys, a)
-        self.sample_gen = torch.Generator().manual_seed(cfg.seed + 1)
+        self.sample_gen = torch.Generator(device=device).manual_seed(cfg.seed + 1)
         self.minibatch_gen = torch.Generator().manual_seed(cfg.seed + 2)
-        self.iteration, self.frames, self.elapsed = 0, 0, 0.0
-        self.last_eval: dict = {}
-        if cfg.init_from:
-            self._init_from(cfg.init_from)
-        if cfg.resume and (self.run_dir / CHECKPOINT_NAME).exists():
-            self._restore(load_checkpoint(self.run_dir / CHECKPOINT_NAME))
 
-    # ---------------------------------------------------------------- checkpoints
-    def _payload(self) -> dict:
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "normalizer": self.normalizer.state_dict(),
-                "rng": {"torch": torch.get_rng_state(), "env": self.env._rng.get_state(),
-                        "sample": self.sample_gen.get_state(), "minibatch": self.minibatch_gen.get_state()},
-                "counters": {"iteration": self.iteration, "frames": self.frames, "elapsed": self.elapsed},
-                "last_eval": self.last_eval, "config": asdict(self.cfg),
-                "model": asdict(self.cfg.model), "obs_dim": self.env.observation_spec["agents", "observation"].shape[-1]}
+    @classmethod
+    def validate(cls, cfg: Any) -> None:
+        a, model, info = cfg.algorithm, cfg.model.name, cfg.env.info_mode
+        for key in ("lr", "clip_epsilon", "gamma", "gae_lambda"):
+            check_range(f"algorithm.{key}", getattr(a, key), 0.0, 1.0, low_inclusive=False)
+        for key in ("ppo_epochs", "num_minibatches", "chunk_length", "episodes_per_iteration"):
+            check_range(f"algorithm.{key}", getattr(a, key), 1)
+        if a.name == "spacemarl" and model != "graph":
+            raise ConfigError(f"algorithm=spacemarl needs model=graph, got model={model}; "
+                              "use algorithm=rmappo for model=mlp")
+        if model == "graph" and info != "graph":
+            raise ConfigError(f"model=graph needs info_mode=graph, got info_mode={info}; "
+                              "valid with model=mlp: local, global")
+        if a.name == "rmappo" and model == "mlp" and info == "graph":
+            raise ConfigError("algorithm=rmappo model=mlp needs info_mode=local or info_mode=global, got graph")
+        steps = a.episodes_per_iteration * cfg.env.steps_per_episode
+        if steps % a.chunk_length and cfg.model.recurrent:
+            raise ConfigError(f"algorithm.chunk_length={a.chunk_length} must divide the rollout of "
+                              f"algorithm.episodes_per_iteration={a.episodes_per_iteration} x "
+                              f"{cfg.env.steps_per_episode} steps = {steps}")
 
-    def _restore(self, ck: dict) -> None:
-        load_weights(self.actor, ck["actor"], "actor", str(self.run_dir))
-        load_weights(self.critic, ck["critic"], "critic", str(self.run_dir))
-        self.optimizer.load_state_dict(ck["optimizer"])
-        self.normalizer.load_state_dict(ck["normalizer"])
-        torch.set_rng_state(ck["rng"]["torch"])
-        self.env._rng.set_state(ck["rng"]["env"])
-        self.sample_gen.set_state(ck["rng"]["sample"])
-        self.minibatch_gen.set_state(ck["rng"]["minibatch"])
-        c = ck["counters"]
-        self.iteration, self.frames, self.elapsed = c["iteration"], c["frames"], c["elapsed"]
-        self.last_eval = ck.get("last_eval", {})
+    # ---------------------------------------------------------------- policies
+    @property
+    def stored_keys(self) -> dict[str, list[str]]:
+        return {g: self.obs_keys for g in self.groups}
 
-    def _init_from(self, path: str) -> None:
-        """Start from a saved actor, critic and value normaliser (the critic predicts in its normalised units)."""
-        ck = load_checkpoint(path)
-        load_weights(self.actor, ck["actor"], "actor", path)
-        load_weights(self.critic, ck["critic"], "critic", path)
-        self.normalizer.load_state_dict(ck["normalizer"])
+    def collection_policy(self) -> ActorPolicy:
+        self.actors.eval()
+        return ActorPolicy(dict(self.actors), self.sample_gen)
 
-    # ---------------------------------------------------------------- loop
-    def evaluate(self) -> dict:
-        policy = GreedyActorPolicy(self.actor)
-        return evaluate(policy, self.cfg.env, self.cfg.budget.eval_episodes, self.cfg.eval_seed, self.cfg.device)
+    def eval_policy(self) -> ActorPolicy:
+        return ActorPolicy(dict(self.actors))
 
-    def run(self) -> tuple[dict, int]:
-        cfg = self.cfg
-        logger = make_logger(cfg.logger.backends, self.run_dir, self.iteration if cfg.resume else None,
-                             asdict(cfg), cfg.logger.wandb_project, cfg.experiment, cfg.logger.wandb_mode)
-        bar = tqdm(total=self.iterations * self.frames_per_iter, initial=self.frames, unit="frame",
-                   disable=not cfg.logger.progress_bar, dynamic_ncols=True, desc=cfg.algorithm.name)
-        try:
-            while self.iteration < self.iterations:
-                t0 = time.perf_counter()
-                row = self._iterate()
-                self.elapsed += time.perf_counter() - t0
-                row["time_s"] = self.elapsed
-                row["fps"] = self.frames_per_iter / (time.perf_counter() - t0)
-                final = self.iteration == self.iterations
-                if self.iteration % cfg.budget.eval_every == 0 or final:
-                    self.last_eval = self.evaluate()
-                    row.update({f"eval/{k}": v for k, v in self.last_eval.items() if k in METRIC_NAMES})
-                logger.log(row)
-                if self.iteration % cfg.budget.checkpoint_every == 0 or final:
-                    save_checkpoint(self.run_dir / CHECKPOINT_NAME, self._payload())
-                bar.update(self.frames_per_iter)
-                bar.set_postfix(fps=f"{row['fps']:.0f}", success=f"{row['train/success_rate']:.2f}",
-                                reward=f"{row['train/reward']:.1f}", col=f"{row['train/collisions_per_agent']:.2f}")
-        finally:
-            bar.close()
-            logger.close()
-        if not self.last_eval:
-            self.last_eval = self.evaluate()
-        return self.last_eval, self.frames
+    # ---------------------------------------------------------------- update
+    def update(self, data: TensorDict) -> dict[str, float]:
+        a = self.a
+        with torch.no_grad():
+            critic_h = {g: self._values_and_targets(data, g) for g in self.groups}
+        self.actors.train()
+        b, t = data.batch_size
+        c = a.chunk_length if self.cfg.model.recurrent else t
+        chunks = data.reshape(b, t // c, c).reshape(b * (t // c), c)  # [chunks, c]
+        chunk_h = {g: h.reshape(b * (t // c), *h.shape[2:]) for g, h in critic_h.items()}
+        actor_params, critic_params = list(self.actors.parameters()), list(self.critics.parameters())
+        stats: dict[str, float] = {}
+        count = 0
+        for _ in range(a.ppo_epochs):
+            perm = torch.randperm(chunks.shape[0], generator=self.minibatch_gen).to(data.device)
+            for idx in perm.chunk(a.num_minibatches):
+                mb = chunks[idx]
+                total, parts = 0.0, {}
+                for g in self.groups:
+                    loss_g = self._group_loss(mb, g, chunk_h[g][idx])
+                    total = total + loss_g["total"]
+                    for k, v in loss_g.items():
+                        parts[k] = parts.get(k, 0.0) + v.detach()
+                if not torch.isfinite(total):
+                    raise TrainingError(f"non-finite loss (actor {float(parts['loss_actor']):.4g}, value "
+                                        f"{float(parts['loss_value']):.4g}); try a smaller algorithm.lr")
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                grad_norm = nn.utils.clip_grad_norm_(actor_params, a.max_grad_norm)
+                nn.utils.clip_grad_norm_(critic_params, a.max_grad_norm)
+                self.optimizer.step()
+                parts["grad_norm"] = grad_norm.detach()
+                for k, v in parts.items():
+                    if k != "total":
+                        stats[k] = stats.get(k, 0.0) + float(v)
+                count += 1
+        return {k: v / count for k, v in stats.items()}
 
-    def _iterate(self) -> dict:
-        a = self.cfg.algorithm
-        self.actor.eval()
-        data = collect(self.env, self.actor, self.obs_keys, self.episodes_per_iter, self.sample_gen)
-        values, critic_h = critic_values(self.critic, data, self.obs_keys, a.chunk_length)
-        compute_advantages(data, values, self.normalizer, a.gamma, a.gae_lambda, a.normalize_advantage)
-        self.actor.train()
-        stats = ppo_update(data, critic_h, self.actor, self.critic, self.loss, self.optimizer, self.obs_keys, a,
-                           self.minibatch_gen)
-        self.iteration += 1
-        self.frames += self.frames_per_iter
-        done = data.get("done")
-        ep = data.get("episode_metrics")[done].double().mean(0)
-        row = {"iteration": self.iteration, "frames": self.frames}
-        row.update({f"train/{k}": float(ep[i]) for i, k in enumerate(METRIC_NAMES)})
-        row.update({f"loss/{k}": v for k, v in stats.items()})
-        return row
+    def _values_and_targets(self, data: TensorDict, g: str) -> torch.Tensor:
+        """Adds (g, advantage | value_target | value_old) to ``data``; returns the critic state at chunk starts."""
+        a, critic, norm = self.a, self.critics[g], self.normalizers[g]
+        gd = data.get(g)
+        b, t = data.batch_size
+        n = gd.get("action").shape[-1]
+        c = a.chunk_length if self.cfg.model.recurrent else t
+        h = critic.initial_state(b, n)
+        values, h_starts = [], []
+        for s in range(0, t, c):
+            part = gd[:, s:s + c]
+            h_starts.append(h)
+            v, h = critic.sequence(part.select(*self.obs_keys, *MASK_KEYS), h, data.get("is_init")[:, s:s + c])
+            values.append(v.squeeze(-1))
+        values_norm = torch.cat(values, 1)  # [B, T, N]
+        live = gd.get("valid") & gd.get("active")
+        adv, ret = masked_gae(gd.get("reward").squeeze(-1), norm.denormalize(values_norm), data.get("done"), live,
+                              a.gamma, a.gae_lambda)
+        norm.update(ret, live)
+        if a.normalize_advantage:  # over all worlds, steps and live agents (MAPPO)
+            adv = masked_normalize(adv, live)
+        gd.set("advantage", adv)
+        gd.set("value_target", norm.normalize(ret))
+        gd.set("value_old", values_norm)
+        return torch.stack(h_starts, 1)  # [B, T/c, N, H]
 
+    def _group_loss(self, mb: TensorDict, g: str, critic_h0: torch.Tensor) -> dict[str, torch.Tensor]:
+        a = self.a
+        gd = mb.get(g)
+        inputs = gd.select(*self.obs_keys, *MASK_KEYS)
+        is_init = mb.get("is_init")
+        live = gd.get("valid") & gd.get("active")
+        logits, _ = self.actors[g].sequence(inputs, gd.get("actor_h")[:, 0], is_init)
+        pl = policy_loss(logits, gd.get("action"), gd.get("sample_log_prob"), gd.get("advantage"), live,
+                         a.clip_epsilon, a.entropy_coeff)
+        v_new, _ = self.critics[g].sequence(inputs, critic_h0, is_init)
+        vl = value_loss(v_new.squeeze(-1), gd.get("value_old"), gd.get("value_target"), live, a.huber_delta,
+                        a.clip_epsilon if a.clip_value else None)
+        actor_loss = pl["loss_objective"] + pl["loss_entropy"]
+        return {"total": actor_loss + a.value_loss_coeff * vl, "loss_actor": pl["loss_objective"], "loss_value": vl,
+                "entropy": pl["entropy"], "kl_approx": pl["kl_approx"], "clip_fraction": pl["clip_fraction"]}
 
-@register_algorithm("spacemarl")
-class SpaceMARL(MAPPOTrainer):
-    """Graph-transformer recurrent MAPPO (thesis chapter 3)."""
+    # ---------------------------------------------------------------- state
+    def state_dict(self) -> dict[str, Any]:
+        return {"actor": {g: m.state_dict() for g, m in self.actors.items()},
+                "critic": {g: m.state_dict() for g, m in self.critics.items()},
+                "normalizer": {g: m.state_dict() for g, m in self.normalizers.items()},
+                "optimizer": self.optimizer.state_dict(),
+                "rng": {"sample": self.sample_gen.get_state(), "minibatch": self.minibatch_gen.get_state()},
+                "model": asdict(self.cfg.model), "obs_dim": dict(self.obs_dims)}
 
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._load_learned(state, "checkpoint")
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.sample_gen.set_state(state["rng"]["sample"])
+        self.minibatch_gen.set_state(state["rng"]["minibatch"])
 
-@register_algorithm("rmappo")
-class RMAPPO(MAPPOTrainer):
-    """Recurrent MAPPO with MLP actor/critic on local or global observations (thesis table 3.1)."""
+    def init_from(self, state: dict[str, Any], source: str) -> None:
+        """Actor, critic and value normaliser (the critic predicts in the normaliser's units)."""
+        self._load_learned(state, source)
 
+    def _load_learned(self, state: dict[str, Any], source: str) -> None:
+        missing = sorted(set(self.groups) - set(state["actor"]))
+        if missing:
+            raise ConfigError(f"{source!r} has no networks for agent group(s) {missing}; it has {sorted(state['actor'])}")
+        for g in self.groups:
+            load_weights(self.actors[g], state["actor"][g], f"actor[{g}]", source)
+            load_weights(self.critics[g], state["critic"][g], f"critic[{g}]", source)
+            self.normalizers[g].load_state_dict(state["normalizer"][g])
 
+    @classmethod
+    def policy_from_state(cls, state: dict[str, Any], env: Any) -> ActorPolicy:
+        """Greedy actors of a saved state for ``env`` (graph and local policies fit any team size)."""
+        actors = {}
+        for g in _groups(env):
+            obs_dim = env.observation_spec[g, "observation"].shape[-1]
+            if obs_dim != state["obs_dim"][g]:
+                raise ConfigError(f"the checkpoint's group {g!r} was trained on observations of size "
+                                  f"{state['obs_dim'][g]}, this env gives {obs_dim}; global observations fix the "
+                                  "number of entities")
+            n = env.observation_spec[g, "observation"].shape[-2]
+            actor, _ = build_actor_critic(state["model"], obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n)
+            load_weights(actor, state["actor"][g], f"actor[{g}]", "checkpoint")
+            actors[g] = actor.to(env.device).eval()
+        return ActorPolicy(actors)

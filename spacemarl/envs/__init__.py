@@ -3,7 +3,10 @@ from spacemarl.envs.config import EnvConfig
 from spacemarl.envs.factory import env_from_config, make_env
 from spacemarl.envs.graph import to_pyg_batch
 from spacemarl.envs.metrics import METRIC_NAMES, finished_episodes, summarise
+from spacemarl.envs.registry import build_env, env_families, register_env_family
 from spacemarl.envs.satellite_env import ENTITY_TYPES, SatelliteEnv
 
+register_env_family("satellite", EnvConfig, SatelliteEnv)
+
 __all__ = ["EnvConfig", "make_env", "env_from_config", "SatelliteEnv", "to_pyg_batch", "METRIC_NAMES",
-           "ENTITY_TYPES", "finished_episodes", "summarise"]
+           "ENTITY_TYPES", "finished_episodes", "summarise", "build_env", "env_families", "register_env_family"]

@@ -507,6 +507,18 @@ class SatelliteEnv(EnvBase):
                                  self.goal_pos[0].cpu() * self.units.length_km,
                                  title=f"{self.cfg.dynamics} / {self.cfg.task}")
 
+    @property
+    def group_map(self) -> dict[str, list[str]]:
+        """Agent groups (TorchRL MARL convention): one group ``agents`` of all satellites."""
+        return {"agents": [f"agent_{i}" for i in range(self.n_agents)]}
+
+    def get_rng_state(self) -> torch.Tensor:
+        """State of the env's random stream (resets, observation noise), for checkpoints."""
+        return self._rng.get_state()
+
+    def set_rng_state(self, state: torch.Tensor) -> None:
+        self._rng.set_state(state)
+
     def __repr__(self) -> str:
         c = self.cfg
         return (f"SatelliteEnv(dynamics={c.dynamics}, task={c.task}, n_agents={c.n_agents}, "

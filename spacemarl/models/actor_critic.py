@@ -8,8 +8,11 @@ through the same two methods (see :mod:`spacemarl.models` for the contract):
 
 ``agents`` is anything indexable by key (``TensorDictBase`` or ``dict``) holding
 ``observation`` [*, N, obs_dim] and, for graph models, ``node_features``, ``node_type``,
-``edge_mask``, ``edge_dist``. ``is_init`` marks the steps at which an episode starts: the
-recurrent state is reset to zero before such a step is processed.
+``edge_mask``, ``edge_dist``, and optionally the masks ``active`` (the agent decides at this
+step) and ``valid`` (the agent's entry exists) [*, N] bool, both all-true when absent.
+``is_init`` marks the steps at which an episode starts: the recurrent state is reset to zero
+before such a step is processed. The recurrent state advances only at an agent's active steps;
+an agent that is not valid, or not active, sends no message and leaves every pooled input.
 """
 from __future__ import annotations
 
@@ -60,17 +63,25 @@ class RecurrentMLP(nn.Module):
         """Width of the recurrent state (kept = hidden even without recurrence, for uniform buffers)."""
         return self.hidden
 
-    def forward_step(self, x: Tensor, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
-        """x [M, in], h [M, hidden], is_init [M] bool -> (out [M, out], h_new [M, hidden])."""
+    def forward_step(self, x: Tensor, h: Tensor, is_init: Tensor, active: Tensor | None = None
+                     ) -> tuple[Tensor, Tensor]:
+        """x [M, in], h [M, hidden], is_init [M] bool, active [M] bool or None -> (out [M, out], h_new [M, hidden]).
+
+        Where ``active`` is False the state is carried over unchanged (the episode-start reset still applies).
+        """
         feat = self.mlp(x)
         if self.gru is None:
             return self.head(feat), h
         h = torch.where(is_init.unsqueeze(-1), torch.zeros_like(h), h)
-        h = self.gru(feat, h)
-        return self.head(h), h
+        h_new = self.gru(feat, h)
+        if active is not None:
+            h_new = torch.where(active.unsqueeze(-1), h_new, h)
+        return self.head(h_new), h_new
 
-    def forward_sequence(self, x: Tensor, h0: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
-        """x [M, T, in], h0 [M, hidden], is_init [M, T] bool -> (out [M, T, out], h_last [M, hidden]).
+    def forward_sequence(self, x: Tensor, h0: Tensor, is_init: Tensor, active: Tensor | None = None
+                         ) -> tuple[Tensor, Tensor]:
+        """x [M, T, in], h0 [M, hidden], is_init [M, T] bool, active [M, T] or None
+        -> (out [M, T, out], h_last [M, hidden]).
 
         Equals ``forward_step`` applied for t = 0..T-1; the MLP runs once on all steps, the GRU loops over T.
         """
@@ -79,7 +90,10 @@ class RecurrentMLP(nn.Module):
             return self.head(feat), h0
         h, zero, outs = h0, torch.zeros_like(h0), []
         for t in range(x.shape[1]):
-            h = self.gru(feat[:, t], torch.where(is_init[:, t].unsqueeze(-1), zero, h))
+            h_in = torch.where(is_init[:, t].unsqueeze(-1), zero, h)
+            h = self.gru(feat[:, t], h_in)
+            if active is not None:
+                h = torch.where(active[:, t].unsqueeze(-1), h, h_in)
             outs.append(h)
         return self.head(torch.stack(outs, 1)), h
 
@@ -128,8 +142,9 @@ class AgentNet(nn.Module):
         x = self.features(agents)
         lead = x.shape[:-1]
         init = self._agent_mask(is_init, lead)
+        active = agent_masks(agents)
         out, h_new = self.core.forward_step(x.reshape(-1, x.shape[-1]), h.reshape(-1, h.shape[-1]),
-                                            init.reshape(-1))
+                                            init.reshape(-1), None if active is None else active.reshape(-1))
         return out.view(*lead, -1), h_new.view(*lead, -1)
 
     def sequence(self, agents: AgentsLike, h0: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
@@ -140,7 +155,10 @@ class AgentNet(nn.Module):
         init = self._agent_mask(is_init, x.shape[:-1])
         xs = x.movedim(-2, -3).reshape(-1, t, d)  # [(*, N), T, in]
         init = init.movedim(-1, -2).reshape(-1, t)
-        out, h_last = self.core.forward_sequence(xs, h0.reshape(-1, h0.shape[-1]), init)
+        active = agent_masks(agents)
+        if active is not None:
+            active = active.movedim(-1, -2).reshape(-1, t)
+        out, h_last = self.core.forward_sequence(xs, h0.reshape(-1, h0.shape[-1]), init, active)
         out = out.view(*lead, n, t, -1).movedim(-3, -2)  # [*, T, N, out]
         return out, h_last.view(*lead, n, -1)
 
@@ -149,11 +167,45 @@ class AgentNet(nn.Module):
         return self.step(agents, h, is_init)
 
 
+def _get(agents: AgentsLike, key: str) -> Tensor | None:
+    return agents.get(key, None) if isinstance(agents, (TensorDictBase, Mapping)) else None
+
+
+def agent_masks(agents: AgentsLike) -> Tensor | None:
+    """valid & active [*, N] bool of the ``agents`` entries, or None when neither mask is present."""
+    valid, active = _get(agents, "valid"), _get(agents, "active")
+    if valid is None and active is None:
+        return None
+    if valid is None:
+        return active.to(torch.bool)
+    return valid.to(torch.bool) if active is None else valid.to(torch.bool) & active.to(torch.bool)
+
+
 def _graph_inputs(agents: AgentsLike) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Encoder inputs; edges from agents that are not valid and active at this step are removed."""
     try:
-        return tuple(agents[k] for k in GRAPH_KEYS)  # type: ignore[return-value]
+        nf, nt, edge_mask, dist = (agents[k] for k in GRAPH_KEYS)
     except KeyError as err:
         raise KeyError(f"graph models need agents entries {GRAPH_KEYS} (env info_mode='graph'); missing {err}")
+    live = agent_masks(agents)  # [*, N]
+    if live is not None:
+        n, e = edge_mask.shape[-2:]
+        sender = torch.cat([live, live.new_ones(*live.shape[:-1], e - n)], -1)  # agents are entities 0..N-1
+        edge_mask = edge_mask.to(torch.bool) & sender.unsqueeze(-2)
+    return nf, nt, edge_mask, dist
+
+
+def _masked_agent_mean(x: Tensor, live: Tensor | None) -> Tensor:
+    """Mean over the agent dim (-2) of x [*, N, H], over live agents only; broadcast back to [*, N, H]."""
+    if live is None:
+        return x.mean(-2, keepdim=True).expand_as(x)
+    w = live.to(x.dtype).unsqueeze(-1)
+    return ((x * w).sum(-2, keepdim=True) / w.sum(-2, keepdim=True).clamp_min(1.0)).expand_as(x)
+
+
+def _zero_dead(obs: Tensor, live: Tensor | None) -> Tensor:
+    """obs [*, N, D] with the rows of agents that are not live set to zero."""
+    return obs if live is None else obs * live.to(obs.dtype).unsqueeze(-1)
 
 
 class GraphActor(AgentNet):
@@ -186,9 +238,10 @@ class GraphCritic(AgentNet):
 
     def features(self, agents: AgentsLike) -> Tensor:
         emb = self.encoder(*_graph_inputs(agents))  # [*, N, H]
-        x = emb.mean(-2, keepdim=True).expand_as(emb)
+        live = agent_masks(agents)
+        x = _masked_agent_mean(emb, live)
         if self.global_state:
-            obs = agents["observation"].to(emb.dtype)
+            obs = _zero_dead(agents["observation"].to(emb.dtype), live)
             x = torch.cat([x, obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1)], -1)
         return x
 
@@ -214,4 +267,5 @@ class MLPCritic(AgentNet):
         obs = agents["observation"]
         if obs.shape[-2] != self.n_agents:
             raise ValueError(f"MLPCritic was built for n_agents={self.n_agents}, got {obs.shape[-2]} agents")
+        obs = _zero_dead(obs, agent_masks(agents))
         return obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1)

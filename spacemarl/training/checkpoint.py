@@ -1,4 +1,4 @@
-"""Atomic checkpoints: parameters, optimiser, value normaliser, RNG states, counters, config."""
+"""Atomic checkpoints: the algorithm's state (networks, optimisers, normalisers), RNG states, counters, config."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,7 +10,7 @@ from spacemarl.errors import ConfigError
 from spacemarl.utils.io import atomic_write
 
 CHECKPOINT_NAME = "checkpoint.pt"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: per-algorithm state under "algorithm", per-group networks
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
@@ -31,7 +31,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         payload = torch.load(p, map_location="cpu", weights_only=False)
     except Exception as e:  # noqa: BLE001 - any unpickling failure means "not our checkpoint"
         raise ConfigError(f"checkpoint={str(p)!r} could not be read ({type(e).__name__}: {e})") from None
-    if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "actor" not in payload:
+    if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "algorithm" not in payload:
         raise ConfigError(f"checkpoint={str(p)!r} is not a spacemarl checkpoint (format {FORMAT_VERSION})")
     return payload
 

@@ -5,36 +5,27 @@
   travelled, control actions, collisions, reward, start-goal and final goal distances,
   agent-agent connectivity) and their means per agent and per class (clean vs noisy satellites,
   Table 3.7, Table A.3).
-* :func:`policy_from_run`: the trained greedy policy of a finished run (for re-evaluation, e.g.
-  at other team sizes, Table 3.2).
+* :func:`policy_for_team`: a trained algorithm's greedy policy for another team size (Table 3.2).
 """
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import torch
 
-from spacemarl.envs import METRIC_NAMES, EnvConfig, SatelliteEnv
+from spacemarl.envs import METRIC_NAMES, EnvConfig, build_env
 from spacemarl.envs import metrics as M
 from spacemarl.training.evaluation import MAX_EVAL_WORLDS
-from spacemarl.training.policy import GreedyActorPolicy, Policy, RandomPolicy
+from spacemarl.training.policy import Policy
 
 AGENT_FIELDS = ("reached", "actions", "distance_m", "collision_steps", "collision_events", "reward",
                 "start_goal_distance_m", "final_goal_distance_m")
 
 
-def policy_from_run(run_dir: str | Path, algorithm: str, n_agents: int, seed: int = 0) -> Policy:
-    """The greedy policy saved in ``run_dir/checkpoint.pt`` (a RandomPolicy for algorithm=random)."""
-    if algorithm == "random":
-        return RandomPolicy(seed=seed)
-    from spacemarl.models import build_actor_critic
-    from spacemarl.training.checkpoint import load_checkpoint, load_weights
-    ck = load_checkpoint(run_dir)
-    actor, _ = build_actor_critic(ck["model"], obs_dim=ck["obs_dim"], n_agents=n_agents)
-    load_weights(actor, ck["actor"], "actor", str(run_dir))
-    actor.eval()
-    return GreedyActorPolicy(actor)
+def policy_for_team(algorithm, env_cfg: EnvConfig, device: str = "cpu") -> Policy:
+    """``algorithm``'s greedy policy for the team of ``env_cfg`` (rebuilt from its learned state)."""
+    probe = build_env(env_cfg, num_envs=1, seed=0, device=device)
+    return type(algorithm).policy_from_state({**algorithm.state_dict(), "seed": algorithm.cfg.seed}, probe)
 
 
 def team_config(env_cfg: EnvConfig, n_agents: int) -> EnvConfig:
@@ -51,19 +42,19 @@ def evaluate_detailed(policy: Policy, env_cfg: EnvConfig, episodes: int, seed: i
     "connectivity_pairs": {"clean-clean", "clean-noisy", "noisy-noisy"}, "noise_sigma": [...]}.
     """
     worlds = min(episodes, MAX_EVAL_WORLDS)
-    env = SatelliteEnv(env_cfg, num_envs=worlds, seed=seed, device=device)
+    env = build_env(env_cfg, num_envs=worlds, seed=seed, device=device)
     n, steps, L_m = env.n_agents, env.steps_per_episode, env.units.length_km * 1e3
     metric_rows, agent_rows, conn_rows = [], [], []
     done = 0
     td = env.reset()
     while done < episodes:
-        state = policy.initial_state(worlds, n)
+        state = policy.initial_state(td)
         start = env.state[:, :n, :2].clone()
         start_goal = (env.goal_pos - start).norm(dim=-1) * L_m
         conn = torch.zeros(worlds, n, n, dtype=torch.float64)
         for _ in range(steps):
-            action, state = policy.act(td, state, greedy)
-            td.set(("agents", "action"), action)
+            act, state = policy.act(td, state, greedy)
+            td.set(("agents", "action"), act.get(("agents", "action")))
             td = env.step(td)["next"]
             pos = env.state[:, :n, :2]
             d = (pos.unsqueeze(1) - pos.unsqueeze(2)).norm(dim=-1)  # [B, N, N]

@@ -1,49 +1,57 @@
-"""Recurrent MAPPO update on TorchRL's ClipPPOLoss: GAE, value normalisation, chunked epochs."""
+"""Masked PPO pieces, written out (CleanRL style): GAE over each agent's live steps, losses as masked means.
+
+"Live" = the agent's entry exists (``valid``) and it decides at this step (``active``). A step
+that is not live never enters a mean, an advantage or a normaliser statistic: GAE skips it
+(the discount applies per decision, SPEC 7), and its reward is dropped.
+"""
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch import nn
-from torchrl.modules import ProbabilisticActor
-from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value.functional import generalized_advantage_estimate
-
-from spacemarl.config import AlgorithmConfig
-from spacemarl.training.value_norm import ValueNormalizer
 
 
 class TrainingError(RuntimeError):
     """Training cannot continue (e.g. a NaN loss); the last good checkpoint is kept."""
 
 
-class _SequenceHead(nn.Module):
-    """Runs a recurrent actor over [M, L] chunks for TensorDictModule (h0 = state before step 0)."""
-
-    def __init__(self, net: nn.Module, obs_keys: list[str]):
-        super().__init__()
-        self.net, self.obs_keys = net, obs_keys
-
-    def forward(self, *tensors: torch.Tensor) -> torch.Tensor:
-        *obs, h, is_init = tensors
-        m, length, n = obs[0].shape[:3]
-        agents = TensorDict(dict(zip(self.obs_keys, obs)), batch_size=[m, length, n])
-        out, _ = self.net.sequence(agents, h[:, 0], is_init)
-        return out
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x`` over the entries where ``mask`` is true (0 when there are none)."""
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp_min(1.0)
 
 
-def make_ppo_loss(actor: nn.Module, obs_keys: list[str], cfg: AlgorithmConfig) -> ClipPPOLoss:
-    """ClipPPOLoss over our recurrent actor; the value loss is computed separately (MAPPO style)."""
-    in_keys = [("agents", k) for k in obs_keys] + [("agents", "actor_h"), "is_init"]
-    module = TensorDictModule(_SequenceHead(actor, obs_keys), in_keys=in_keys, out_keys=[("agents", "logits")])
-    policy = ProbabilisticActor(module, in_keys={"logits": ("agents", "logits")}, out_keys=[("agents", "action")],
-                                distribution_class=torch.distributions.Categorical, return_log_prob=False)
-    loss = ClipPPOLoss(policy, None, clip_epsilon=cfg.clip_epsilon, entropy_bonus=cfg.entropy_coeff > 0,
-                       entropy_coeff=cfg.entropy_coeff, critic_coeff=None,
-                       normalize_advantage=False)  # normalised over the whole rollout in compute_advantages
-    loss.set_keys(action=("agents", "action"), sample_log_prob=("agents", "sample_log_prob"),
-                  advantage=("agents", "advantage"))
-    return loss
+def masked_normalize(x: torch.Tensor, mask: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    """(x - mean) / (std + eps) over the masked entries (unbiased std, as ``Tensor.std``); others 0."""
+    sel = x[mask]
+    if sel.numel() < 2:
+        return torch.where(mask, x - sel.mean() if sel.numel() else x, torch.zeros_like(x))
+    return torch.where(mask, (x - sel.mean()) / (sel.std() + eps), torch.zeros_like(x))
+
+
+@torch.no_grad()
+def masked_gae(reward: torch.Tensor, value: torch.Tensor, done: torch.Tensor, live: torch.Tensor,
+               gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Advantages and returns [B, T, N] over each agent's live steps.
+
+    reward, value [B, T, N]; done [B, T] (the episode ends after step t: terminal, as the
+    observation has no clock); live [B, T, N] bool. The value after a live step is that of the
+    agent's next live step in the same episode (0 after the episode's end). Entries that are
+    not live get advantage 0 and return 0. With every step live this is the standard GAE.
+    """
+    b, t_len, n = value.shape
+    adv = torch.zeros_like(value)
+    next_value = torch.zeros(b, n, dtype=value.dtype, device=value.device)
+    next_adv = torch.zeros_like(next_value)
+    for t in range(t_len - 1, -1, -1):
+        cont = (~done[:, t]).to(value.dtype).unsqueeze(-1)  # [B, 1]
+        nv, na = next_value * cont, next_adv * cont
+        delta = reward[:, t] + gamma * nv - value[:, t]
+        a = delta + gamma * lam * na
+        live_t = live[:, t]
+        adv[:, t] = torch.where(live_t, a, torch.zeros_like(a))
+        next_value = torch.where(live_t, value[:, t], nv)
+        next_adv = torch.where(live_t, a, na)
+    ret = torch.where(live, adv + value, torch.zeros_like(value))
+    return adv, ret
 
 
 def huber(x: torch.Tensor, delta: float) -> torch.Tensor:
@@ -51,85 +59,31 @@ def huber(x: torch.Tensor, delta: float) -> torch.Tensor:
     return torch.where(a <= delta, 0.5 * x * x, delta * (a - 0.5 * delta))
 
 
-@torch.no_grad()
-def critic_values(critic: nn.Module, data: TensorDict, obs_keys: list[str], chunk: int) -> TensorDict:
-    """Normalised values [B, T, N] and the critic's recurrent state at every chunk start."""
-    b, t = data.batch_size
-    n = data.get(("agents", "action")).shape[-1]
-    h = critic.initial_state(b, n)
-    values, h_starts = [], []
-    for s in range(0, t, chunk):
-        part = data[:, s:s + chunk]
-        agents = part.get("agents").select(*obs_keys)
-        h_starts.append(h)
-        v, h = critic.sequence(agents, h, part.get("is_init"))
-        values.append(v.squeeze(-1))
-    return torch.cat(values, 1), torch.stack(h_starts, 1)  # [B, T, N], [B, T/chunk, N, H]
+def policy_loss(logits: torch.Tensor, action: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor,
+                live: torch.Tensor, clip_epsilon: float, entropy_coeff: float) -> dict[str, torch.Tensor]:
+    """PPO's clipped surrogate and the entropy bonus, as masked means over live entries.
 
-
-@torch.no_grad()
-def compute_advantages(data: TensorDict, values_norm: torch.Tensor, normalizer: ValueNormalizer,
-                       gamma: float, lam: float, normalize_advantage: bool = True) -> None:
-    """Add ("agents", "advantage"), ("agents", "value_target") (normalised) and "value_old" to ``data``.
-
-    Episode ends are terminal (as in the MAPPO and thesis code: the observation has no clock).
+    logits [..., A]; action, old_log_prob, advantage, live [...].
     """
-    v = normalizer.denormalize(values_norm)  # [B, T, N]
-    done = data.get("done")  # [B, T]
-    nxt = torch.cat([v[:, 1:], torch.zeros_like(v[:, :1])], 1)
-    r = data.get(("agents", "reward")).squeeze(-1)  # [B, T, N]
-    to_time_last = lambda x: x.permute(0, 2, 1).unsqueeze(-1)  # noqa: E731  [B, N, T, 1]
-    d = done.unsqueeze(1).expand(-1, v.shape[-1], -1).unsqueeze(-1)
-    adv, ret = generalized_advantage_estimate(gamma, lam, to_time_last(v), to_time_last(nxt), to_time_last(r),
-                                              done=d, terminated=d)
-    adv, ret = adv.squeeze(-1).permute(0, 2, 1), ret.squeeze(-1).permute(0, 2, 1)
-    normalizer.update(ret)
-    if normalize_advantage:  # over all worlds, steps and agents (MAPPO)
-        adv = (adv - adv.mean()) / (adv.std() + 1e-5)
-    data.set(("agents", "advantage"), adv.unsqueeze(-1))
-    data.set(("agents", "value_target"), normalizer.normalize(ret))
-    data.set(("agents", "value_old"), values_norm)
+    log_p = torch.log_softmax(logits, -1)
+    new_log_prob = log_p.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+    log_ratio = new_log_prob - old_log_prob
+    ratio = log_ratio.exp()
+    surrogate = torch.min(ratio * advantage, ratio.clamp(1 - clip_epsilon, 1 + clip_epsilon) * advantage)
+    entropy = -(log_p.exp() * log_p).sum(-1)
+    ent = masked_mean(entropy, live)
+    with torch.no_grad():
+        kl = masked_mean(-log_ratio, live)
+        clipped = masked_mean(((ratio - 1).abs() > clip_epsilon).to(ratio.dtype), live)
+    return {"loss_objective": -masked_mean(surrogate, live), "loss_entropy": -entropy_coeff * ent,
+            "entropy": ent.detach(), "kl_approx": kl, "clip_fraction": clipped}
 
 
-def ppo_update(data: TensorDict, critic_h: torch.Tensor, actor: nn.Module, critic: nn.Module, loss: ClipPPOLoss,
-               optimizer: torch.optim.Optimizer, obs_keys: list[str], cfg: AlgorithmConfig,
-               generator: torch.Generator) -> dict[str, float]:
-    """``ppo_epochs`` passes over the rollout cut into chunks of ``chunk_length`` steps."""
-    b, t = data.batch_size
-    c = cfg.chunk_length
-    chunks = data.reshape(b, t // c, c).reshape(b * (t // c), c)  # [chunks, c]
-    chunk_h = critic_h.reshape(b * (t // c), *critic_h.shape[2:])
-    stats: dict[str, float] = {}
-    count = 0
-    actor_params, critic_params = list(actor.parameters()), list(critic.parameters())
-    for _ in range(cfg.ppo_epochs):
-        perm = torch.randperm(chunks.shape[0], generator=generator)
-        for idx in perm.chunk(cfg.num_minibatches):
-            mb = chunks[idx]
-            out = loss(mb)
-            actor_loss = out["loss_objective"] + out.get("loss_entropy", torch.zeros(()))
-            agents = mb.get("agents").select(*obs_keys)
-            v_new, _ = critic.sequence(agents, chunk_h[idx], mb.get("is_init"))
-            v_new = v_new.squeeze(-1)
-            v_old, target = mb.get(("agents", "value_old")), mb.get(("agents", "value_target"))
-            if cfg.clip_value:
-                v_clip = v_old + (v_new - v_old).clamp(-cfg.clip_epsilon, cfg.clip_epsilon)
-                v_loss = torch.max(huber(target - v_new, cfg.huber_delta), huber(target - v_clip, cfg.huber_delta))
-            else:
-                v_loss = huber(target - v_new, cfg.huber_delta)
-            value_loss = v_loss.mean()
-            total = actor_loss + cfg.value_loss_coeff * value_loss
-            if not torch.isfinite(total):
-                raise TrainingError(f"non-finite loss (actor {float(actor_loss):.4g}, value {float(value_loss):.4g}); "
-                                    "try a smaller algorithm.lr")
-            optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            grad_norm = nn.utils.clip_grad_norm_(actor_params, cfg.max_grad_norm)
-            nn.utils.clip_grad_norm_(critic_params, cfg.max_grad_norm)
-            optimizer.step()
-            for k, v in (("loss_actor", out["loss_objective"]), ("loss_value", value_loss),
-                         ("entropy", out.get("entropy", torch.zeros(()))), ("kl_approx", out["kl_approx"]),
-                         ("clip_fraction", out["clip_fraction"]), ("grad_norm", grad_norm)):
-                stats[k] = stats.get(k, 0.0) + float(v.detach())
-            count += 1
-    return {k: v / count for k, v in stats.items()}
+def value_loss(v_new: torch.Tensor, v_old: torch.Tensor, target: torch.Tensor, live: torch.Tensor,
+               huber_delta: float, clip: float | None) -> torch.Tensor:
+    """MAPPO's (clipped) Huber value loss, masked mean over live entries."""
+    loss = huber(target - v_new, huber_delta)
+    if clip is not None:
+        v_clip = v_old + (v_new - v_old).clamp(-clip, clip)
+        loss = torch.max(loss, huber(target - v_clip, huber_delta))
+    return masked_mean(loss, live)

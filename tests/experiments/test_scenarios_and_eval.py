@@ -3,7 +3,7 @@ method / setup groups and seed resolver used by the table experiments."""
 import pytest
 import torch
 
-from spacemarl.config import METHODS, SETUPS, _seed_list
+from spacemarl.config import SETUPS, _seed_list
 from spacemarl.envs import EnvConfig, make_env
 from spacemarl.errors import ConfigError
 from spacemarl.training.evaluation import evaluate, format_table
@@ -38,8 +38,8 @@ def test_crossing_needs_two_agents_rendezvous():
 
 def test_detailed_evaluation_matches_evaluate_and_splits_classes():
     cfg = EnvConfig(n_agents=3, n_obstacles=3, noise_sigma=[0.5])
-    plain = evaluate(RandomPolicy(seed=1), cfg, 12, seed=5)
-    detail, rows = evaluate_detailed(RandomPolicy(seed=1), cfg, 12, seed=5)
+    plain = evaluate(RandomPolicy({"agents": 5}, seed=1), cfg, 12, seed=5)
+    detail, rows = evaluate_detailed(RandomPolicy({"agents": 5}, seed=1), cfg, 12, seed=5)
     assert len(rows["metrics"]["reward"]) == 12 and len(rows["agents"]["reached"][0]) == 3
     assert abs(sum(rows["metrics"]["reward"]) / 12 - plain["reward"]) < 1e-9  # the same episodes
     per_agent_dv = sum(a["actions"] for a in detail["per_agent"]) / 3 * (1.0 / 18.0 * 30.0)
@@ -54,7 +54,17 @@ def test_detailed_evaluation_matches_evaluate_and_splits_classes():
 
 
 def test_groups_and_seed_list():
-    assert set(METHODS) >= {"spacemarl", "spacemarl_transfer", "rmappo_global", "rmappo_local"}
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from spacemarl.run import CONF_DIR
+    expect = {"spacemarl": ("spacemarl", "graph", "graph", ""), "spacemarl_transfer": ("spacemarl", "graph", "graph",
+              "ground"), "rmappo_global": ("rmappo", "mlp", "global", ""), "rmappo_local": ("rmappo", "mlp", "local", ""),
+              "random": ("random", "graph", "graph", "")}
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        for method, want in expect.items():
+            c = OmegaConf.to_object(compose(config_name="config", overrides=[f"+method={method}"]))
+            assert (c.algorithm.name, c.model.name, c.env.info_mode, c.pretrain_dynamics) == want, method
     assert (SETUPS["cluster"]["n_agents"], SETUPS["cluster"]["n_obstacles"]) == (4, 1)
     assert _seed_list(0, 2) == "0,1" and _seed_list(3, 2) == "0,1,2"
     with pytest.raises(ConfigError):

@@ -6,7 +6,9 @@ from dataclasses import replace
 import pytest
 import torch
 
-from spacemarl.config import BUDGETS, AlgorithmConfig, LoggerConfig, ModelConfig, RunConfig, validate
+from spacemarl.algorithms.mappo import MAPPOConfig
+from spacemarl.algorithms.random import RandomConfig
+from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import EnvConfig
 from spacemarl.errors import ConfigError
 from spacemarl.training.checkpoint import load_checkpoint, save_checkpoint
@@ -17,7 +19,8 @@ def make_cfg(tmp_path, algorithm="spacemarl", model="graph", info_mode="graph", 
     """A small, fast run: smoke budget, 16 worlds, 2 PPO epochs unless asked otherwise."""
     b = replace(BUDGETS["smoke"], **{"num_envs": 16, "total_frames": 2 * 16 * 50, "eval_episodes": 8, **budget})
     return validate(RunConfig(env=EnvConfig(info_mode=info_mode),
-                              algorithm=AlgorithmConfig(name=algorithm, ppo_epochs=epochs),
+                              algorithm=RandomConfig() if algorithm == "random" else
+                              MAPPOConfig(name=algorithm, ppo_epochs=epochs),
                               model=ModelConfig(name=model), budget=b, run_dir=str(tmp_path),
                               logger=LoggerConfig(backends=["csv"], progress_bar=False)))
 
@@ -35,14 +38,32 @@ def test_smoke_each_algorithm(tmp_path, algorithm, model, info_mode):
         assert (tmp_path / "checkpoint.pt").exists() and (tmp_path / "metrics.csv").exists()
 
 
+def assert_same_state(a, b, path=""):
+    """Nested dicts of tensors (state dicts, optimiser states) are bit-identical."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            assert_same_state(a[k], b[k], f"{path}/{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_state(x, y, f"{path}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), path
+    else:
+        assert a == b, path
+
+
 def _rows(path):
     with open(path, newline="") as f:
         return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in csv.DictReader(f)]
 
 
-def test_resume_continues_exactly(tmp_path):
-    full = make_cfg(tmp_path / "full", "rmappo", "mlp", "local", total_frames=4 * 16 * 50, eval_every=2,
-                    checkpoint_every=2)
+@pytest.mark.parametrize("algorithm,model,info_mode", [("rmappo", "mlp", "local"), ("spacemarl", "graph", "graph")])
+def test_resume_continues_exactly(tmp_path, algorithm, model, info_mode):
+    """Parameters, optimiser, normaliser and generators bit-identical, and identical log rows, after resume."""
+    full = make_cfg(tmp_path / "full", algorithm, model, info_mode, epochs=1, total_frames=4 * 16 * 50,
+                    eval_every=2, checkpoint_every=2)
     train(full)
     part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, total_frames=2 * 16 * 50))
     train(part)
@@ -50,8 +71,7 @@ def test_resume_continues_exactly(tmp_path):
     train(resumed)
     a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "part")
     assert a["counters"]["iteration"] == b["counters"]["iteration"] == 4
-    for k in a["actor"]:
-        assert torch.equal(a["actor"][k], b["actor"][k]), k
+    assert_same_state(a["algorithm"], b["algorithm"])
     assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
 
 
@@ -66,29 +86,27 @@ def test_same_seed_same_result(tmp_path):
 def test_init_from_starts_from_the_saved_weights_and_value_normaliser(tmp_path, algorithm, model, info_mode):
     """Before its first update, a run with init_from holds exactly the saved actor, critic and
     value-normaliser state (transfer learning's critic predicts in the normaliser's units)."""
-    from spacemarl.algorithms.mappo import MAPPOTrainer
+    from spacemarl.training.experiment import Experiment
     src = make_cfg(tmp_path / "a", algorithm, model, info_mode, epochs=1)
     train(src)
-    ck = load_checkpoint(tmp_path / "a")
-    assert float(ck["normalizer"]["debias"]) > 0 and float(ck["normalizer"]["mean"]) != 0
-    fresh = MAPPOTrainer(replace(src, run_dir=str(tmp_path / "fresh"), seed=1))
-    started = MAPPOTrainer(replace(src, run_dir=str(tmp_path / "c"), seed=1, init_from=str(tmp_path / "a")))
-    for name, module in (("actor", started.actor), ("critic", started.critic), ("normalizer", started.normalizer)):
-        state = module.state_dict()
-        assert state.keys() == ck[name].keys()
-        for k, v in state.items():
-            assert torch.equal(v, ck[name][k]), (name, k)
-    assert not torch.equal(fresh.normalizer.mean, started.normalizer.mean)  # not the fresh default
+    saved = load_checkpoint(tmp_path / "a")["algorithm"]
+    assert float(saved["normalizer"]["agents"]["debias"]) > 0 and float(saved["normalizer"]["agents"]["mean"]) != 0
+    fresh = Experiment(replace(src, run_dir=str(tmp_path / "fresh"), seed=1)).algorithm
+    started = Experiment(replace(src, run_dir=str(tmp_path / "c"), seed=1, init_from=str(tmp_path / "a"))).algorithm
+    now = started.state_dict()
+    for name in ("actor", "critic", "normalizer"):
+        assert_same_state(now[name], saved[name], name)
+    assert not torch.equal(fresh.normalizers["agents"].mean, started.normalizers["agents"].mean)
 
 
 def test_rollout_is_whole_episodes_as_configured(tmp_path):
     """episodes_per_iteration means what it says for every episode length (25 and 30 steps)."""
-    from spacemarl.algorithms.mappo import MAPPOTrainer
+    from spacemarl.training.experiment import Experiment
     for task, steps in (("rendezvous", 25), ("cluster", 30)):
         cfg = make_cfg(tmp_path / task, "rmappo", "mlp", "local")
         cfg = validate(replace(cfg, env=replace(cfg.env, task=task),
                                algorithm=replace(cfg.algorithm, episodes_per_iteration=2)))
-        assert MAPPOTrainer(cfg).frames_per_iter == cfg.budget.num_envs * 2 * steps
+        assert Experiment(cfg).frames_per_iter == cfg.budget.num_envs * 2 * steps
     with pytest.raises(ConfigError, match="chunk_length=7 must divide"):
         validate(replace(cfg, algorithm=replace(cfg.algorithm, chunk_length=7)))
 
@@ -129,14 +147,14 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
 
 def test_checkpoint_write_is_atomic(tmp_path):
     path = tmp_path / "checkpoint.pt"
-    save_checkpoint(path, {"actor": {"w": torch.ones(2)}})
+    save_checkpoint(path, {"algorithm": {"w": torch.ones(2)}})
 
     class Boom:
         def __reduce__(self):
             raise RuntimeError("disk full")
     with pytest.raises(Exception):
-        save_checkpoint(path, {"actor": {"w": torch.zeros(2)}, "bad": Boom()})
-    assert torch.equal(load_checkpoint(path)["actor"]["w"], torch.ones(2))
+        save_checkpoint(path, {"algorithm": {"w": torch.zeros(2)}, "bad": Boom()})
+    assert torch.equal(load_checkpoint(path)["algorithm"]["w"], torch.ones(2))
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
 
 
@@ -157,7 +175,7 @@ def test_tiny_problem_is_learned(tmp_path):
                    eval_every=1000, checkpoint_every=1000, eval_episodes=100)
     cfg = replace(cfg, env=replace(cfg.env, dynamics="ground", n_agents=1, n_obstacles=0, goal_radius_km=0.15))
     ev = train(cfg)["final_eval"]
-    rnd = train(replace(cfg, algorithm=replace(cfg.algorithm, name="random"), run_dir=str(tmp_path / "r")))
+    rnd = train(replace(cfg, algorithm=RandomConfig(), run_dir=str(tmp_path / "r")))
     assert rnd["final_eval"]["success_rate"] < 0.3
     assert ev["success_rate"] >= 0.8, ev
 
@@ -183,8 +201,7 @@ def test_evaluation_does_not_disturb_training(tmp_path):
     train(often)
     train(never)
     a, b = load_checkpoint(tmp_path / "often"), load_checkpoint(tmp_path / "never")
-    for k in a["actor"]:
-        assert torch.equal(a["actor"][k], b["actor"][k]), k
+    assert_same_state(a["algorithm"]["actor"], b["algorithm"]["actor"])
 
 
 def test_all_loggers_offline(tmp_path):

@@ -1,0 +1,8 @@
+# @package _global_
+# method=spacemarl_transfer: algorithm, model, information mode and ground pre-training of one thesis learner.
+defaults:
+  - override /algorithm: spacemarl
+  - override /model: graph
+  - override /info_mode: graph
+
+pretrain_dynamics: ground

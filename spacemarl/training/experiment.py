@@ -1,0 +1,115 @@
+"""The experiment loop shared by every algorithm: collect, update, evaluate, checkpoint, log, resume.
+
+BenchMARL's split: the :class:`Experiment` owns the env, the iteration counters, evaluation,
+checkpoints and loggers; the algorithm (``spacemarl.algorithms``) owns networks and updates.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from spacemarl.algorithms import algorithm_entry
+from spacemarl.envs import build_env
+from spacemarl.training.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from spacemarl.training.evaluation import evaluate
+from spacemarl.training.loggers import make_logger
+from spacemarl.training.rollout import collect
+
+
+class Experiment:
+    """One training run of ``cfg.algorithm`` on ``cfg.env``; ``run()`` returns (final evaluation, frames)."""
+
+    def __init__(self, cfg: Any):
+        self.cfg = cfg
+        self.device = torch.device(cfg.device)
+        b = cfg.budget
+        self.run_dir = Path(cfg.run_dir)
+        cls, _ = algorithm_entry(cfg.algorithm.name)
+        self.env = build_env(cfg.env, num_envs=b.num_envs, seed=cfg.seed, device=self.device)
+        torch.manual_seed(cfg.seed)
+        self.algorithm = cls(cfg, self.env, self.device)
+        self.trains = cls.trains
+        if self.trains:
+            self.episodes_per_iter = self.algorithm.episodes_per_iteration
+            self.frames_per_iter = b.num_envs * self.episodes_per_iter * self.env.steps_per_episode
+            self.iterations = max(1, b.total_frames // self.frames_per_iter)
+        else:
+            self.episodes_per_iter, self.frames_per_iter, self.iterations = 0, 0, 0
+        self.iteration, self.frames, self.elapsed = 0, 0, 0.0
+        self.last_eval: dict = {}
+        if cfg.init_from:
+            ck = load_checkpoint(cfg.init_from)
+            self.algorithm.init_from(ck["algorithm"], cfg.init_from)
+        if cfg.resume and (self.run_dir / CHECKPOINT_NAME).exists():
+            self._restore(load_checkpoint(self.run_dir / CHECKPOINT_NAME))
+
+    # ---------------------------------------------------------------- checkpoints
+    def _payload(self) -> dict:
+        return {"algorithm": self.algorithm.state_dict(), "algorithm_name": self.cfg.algorithm.name,
+                "rng": {"torch": torch.get_rng_state(), "env": self.env.get_rng_state()},
+                "counters": {"iteration": self.iteration, "frames": self.frames, "elapsed": self.elapsed},
+                "last_eval": self.last_eval, "config": asdict(self.cfg)}
+
+    def _restore(self, ck: dict) -> None:
+        self.algorithm.load_state_dict(ck["algorithm"])
+        torch.set_rng_state(ck["rng"]["torch"])
+        self.env.set_rng_state(ck["rng"]["env"])
+        c = ck["counters"]
+        self.iteration, self.frames, self.elapsed = c["iteration"], c["frames"], c["elapsed"]
+        self.last_eval = ck.get("last_eval", {})
+
+    # ---------------------------------------------------------------- loop
+    def evaluate(self) -> dict:
+        return evaluate(self.algorithm.eval_policy(), self.cfg.env, self.cfg.budget.eval_episodes, self.cfg.eval_seed,
+                        self.cfg.device)
+
+    def run(self) -> tuple[dict, int]:
+        cfg = self.cfg
+        if not self.trains:
+            return self.evaluate(), 0
+        names = self.env.metric_names
+        logger = make_logger(cfg.logger.backends, self.run_dir, self.iteration if cfg.resume else None,
+                             asdict(cfg), cfg.logger.wandb_project, cfg.experiment, cfg.logger.wandb_mode)
+        bar = tqdm(total=self.iterations * self.frames_per_iter, initial=self.frames, unit="frame",
+                   disable=not cfg.logger.progress_bar, dynamic_ncols=True, desc=cfg.algorithm.name)
+        try:
+            while self.iteration < self.iterations:
+                t0 = time.perf_counter()
+                row = self._iterate(names)
+                self.elapsed += time.perf_counter() - t0
+                row["time_s"] = self.elapsed
+                row["fps"] = self.frames_per_iter / (time.perf_counter() - t0)
+                final = self.iteration == self.iterations
+                if self.iteration % cfg.budget.eval_every == 0 or final:
+                    self.last_eval = self.evaluate()
+                    row.update({f"eval/{k}": v for k, v in self.last_eval.items() if k in names})
+                logger.log(row)
+                if self.iteration % cfg.budget.checkpoint_every == 0 or final:
+                    save_checkpoint(self.run_dir / CHECKPOINT_NAME, self._payload())
+                bar.update(self.frames_per_iter)
+                bar.set_postfix(fps=f"{row['fps']:.0f}", **{k: f"{row[f'train/{m}']:.2f}" for k, m in
+                                (("success", "success_rate"), ("reward", "reward"), ("col", "collisions_per_agent"))
+                                if f"train/{m}" in row})
+        finally:
+            bar.close()
+            logger.close()
+        if not self.last_eval:
+            self.last_eval = self.evaluate()
+        return self.last_eval, self.frames
+
+    def _iterate(self, names: tuple[str, ...]) -> dict:
+        data = collect(self.env, self.algorithm.collection_policy(), self.episodes_per_iter,
+                       self.algorithm.stored_keys)
+        stats = self.algorithm.update(data)
+        self.iteration += 1
+        self.frames += self.frames_per_iter
+        ep = data.get("episode_metrics")[data.get("done")].double().mean(0)
+        row = {"iteration": self.iteration, "frames": self.frames}
+        row.update({f"train/{k}": float(ep[i]) for i, k in enumerate(names)})
+        row.update({f"loss/{k}": v for k, v in stats.items()})
+        return row
