@@ -17,6 +17,7 @@ import numpy as np
 
 from spacemarl.envs.config import INFO_MODES, REWARD_VARIANTS
 from spacemarl.envs.metrics import BURNS, COLL_EVENTS, COLL_STEPS, CONNECTED, DISTANCE, FIRST_ARRIVAL, REACHED, REWARD
+from spacemarl.utils.jit import njit_cached
 
 # info modes and reward variants enter the kernels as their index in the config's tuples
 INFO_GLOBAL, INFO_GRAPH = INFO_MODES.index("global"), INFO_MODES.index("graph")
@@ -25,14 +26,9 @@ REWARD_REPEATED, REWARD_PIECEWISE = REWARD_VARIANTS.index("repeated"), REWARD_VA
 CHUNKS = 16
 
 def _compiled(**options):
-    """numba.njit with an on-disk cache; without one where numba finds no writable cache location
-    (read-only install, no writable home, no NUMBA_CACHE_DIR): the kernels then compile per process."""
-    def decorate(func):
-        try:
-            return nb.njit(cache=True, nogil=True, **options)(func)
-        except RuntimeError:  # "cannot cache function ...: no locator available"
-            return nb.njit(cache=False, nogil=True, **options)(func)
-    return decorate
+    """numba.njit(nogil=True) with an on-disk cache where numba finds a writable cache location, else
+    compiled per process (the shared ``spacemarl.utils.jit.njit_cached``)."""
+    return njit_cached(nogil=True, **options)
 
 
 _jit = _compiled()

@@ -4,9 +4,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-MU_EARTH_KM3_S2 = 398600.4418
-R_EARTH_KM = 6378.137
-J2_EARTH = 1.08262668e-3
+from spacemarl.constants import J2_EARTH, MU_EARTH_KM3_S2, R_EARTH_KM  # the one definition
+
+__all__ = ["MU_EARTH_KM3_S2", "R_EARTH_KM", "J2_EARTH", "Units", "mean_motion_rad_s",
+           "schweighart_sedwick_c"]
 
 
 @dataclass(frozen=True)

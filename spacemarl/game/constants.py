@@ -1,7 +1,10 @@
-"""Earth constants (km, s) shared by the game's orbit, radar and EKF modules."""
+"""Earth constants under the game's short names: the objects of ``spacemarl.constants``
+(the one definition, SPEC 1), re-exported for the orbit, radar, atmosphere and EKF modules."""
 
-MU_EARTH = 398600.4415  # km^3/s^2, EGM96
-R_EARTH = 6378.1363  # km, EGM96 reference radius
-OMEGA_EARTH = 7.292115e-5  # rad/s, Earth rotation rate
-WGS84_F = 1.0 / 298.257223563  # flattening (geodetic altitude, radar site)
-WGS84_A = 6378.137  # km
+from spacemarl.constants import J2_EARTH, MU_EARTH_KM3_S2 as MU_EARTH
+from spacemarl.constants import OMEGA_EARTH_RAD_S as OMEGA_EARTH
+from spacemarl.constants import R_EARTH_KM as R_EARTH
+from spacemarl.constants import WGS84_A_KM as WGS84_A
+from spacemarl.constants import WGS84_F
+
+__all__ = ["MU_EARTH", "R_EARTH", "J2_EARTH", "OMEGA_EARTH", "WGS84_A", "WGS84_F"]

@@ -1,7 +1,9 @@
 """Earth gravity: point mass, J2, and EGM96 spherical harmonics to degree/order 21.
 
 Harmonic accelerations use the Cunningham V/W recursion (Montenbruck & Gill 2000, 3.2)
-on un-normalised coefficients, evaluated in Earth-fixed axes, in a numba kernel.
+on un-normalised coefficients, evaluated in Earth-fixed axes, in a numba kernel. They use
+the field's own GM and reference radius (``EGM96_GM``, ``EGM96_RADIUS``: the coefficients
+are defined with them); point mass and J2 use the Earth constants of ``spacemarl.constants``.
 """
 
 from __future__ import annotations
@@ -10,15 +12,17 @@ from functools import lru_cache
 from importlib import resources
 from math import lgamma
 
-import numba
 import numpy as np
 
-from spacemarl.game.constants import MU_EARTH, R_EARTH
+from spacemarl.constants import J2_EARTH, MU_EARTH_KM3_S2, R_EARTH_KM
+from spacemarl.utils.jit import njit_cached
 
 __all__ = ["load_egm96", "accel_two_body", "accel_j2", "accel_harmonics", "j2_from_egm96",
-           "MAX_DEGREE"]
+           "MAX_DEGREE", "EGM96_GM", "EGM96_RADIUS"]
 
 MAX_DEGREE = 21
+EGM96_GM = 398600.4415  # km^3/s^2, GM of the EGM96 field (Lemoine et al. 1998)
+EGM96_RADIUS = 6378.1363  # km, reference radius of the EGM96 coefficients
 
 
 @lru_cache(maxsize=None)
@@ -53,20 +57,21 @@ def load_egm96(degree: int, order: int) -> tuple[np.ndarray, np.ndarray]:
 
 @lru_cache(maxsize=None)
 def j2_from_egm96() -> float:
-    """J2 = -C20 (un-normalised) of EGM96."""
+    """J2 = -C20 (un-normalised) of EGM96, referred to ``EGM96_RADIUS``."""
     return -load_egm96(2, 0)[0][2, 0]
 
 
-def accel_two_body(r: np.ndarray, mu: float = MU_EARTH) -> np.ndarray:
+def accel_two_body(r: np.ndarray, mu: float = MU_EARTH_KM3_S2) -> np.ndarray:
     """Point-mass acceleration (km/s^2) for positions ``[..., 3]`` km."""
     rn = np.linalg.norm(r, axis=-1, keepdims=True)
     return -mu * r / rn**3
 
 
-def accel_j2(r: np.ndarray, j2: float | None = None, mu: float = MU_EARTH,
-             re: float = R_EARTH) -> np.ndarray:
-    """Point mass + J2 acceleration (km/s^2); J2 axis = z (valid in any frame sharing z)."""
-    j2 = j2_from_egm96() if j2 is None else j2
+def accel_j2(r: np.ndarray, j2: float | None = None, mu: float = MU_EARTH_KM3_S2,
+             re: float = R_EARTH_KM) -> np.ndarray:
+    """Point mass + J2 acceleration (km/s^2); J2 axis = z (valid in any frame sharing z).
+    ``j2`` (default ``J2_EARTH``) is referred to the radius ``re``."""
+    j2 = J2_EARTH if j2 is None else j2
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
     r2 = x * x + y * y + z * z
     rn = np.sqrt(r2)
@@ -76,7 +81,7 @@ def accel_j2(r: np.ndarray, j2: float | None = None, mu: float = MU_EARTH,
     return accel_two_body(r, mu) + aj
 
 
-@numba.njit(cache=True)
+@njit_cached()
 def _harmonics(r: np.ndarray, C: np.ndarray, S: np.ndarray, mu: float, re: float) -> np.ndarray:
     N = C.shape[0] - 1
     out = np.empty_like(r)
@@ -126,10 +131,11 @@ def _harmonics(r: np.ndarray, C: np.ndarray, S: np.ndarray, mu: float, re: float
     return out
 
 
-def accel_harmonics(r_ecef: np.ndarray, C: np.ndarray, S: np.ndarray, mu: float = MU_EARTH,
-                    re: float = R_EARTH) -> np.ndarray:
+def accel_harmonics(r_ecef: np.ndarray, C: np.ndarray, S: np.ndarray, mu: float = EGM96_GM,
+                    re: float = EGM96_RADIUS) -> np.ndarray:
     """Acceleration (km/s^2, Earth-fixed axes) of the harmonic field (C, S from load_egm96,
-    central term included) at Earth-fixed positions ``[..., 3]`` km."""
+    central term included) at Earth-fixed positions ``[..., 3]`` km; ``mu`` and ``re`` are
+    the field's GM and reference radius."""
     r = np.asarray(r_ecef, dtype=np.float64)
     flat = np.ascontiguousarray(r.reshape(-1, 3))
     return _harmonics(flat, C, S, mu, re).reshape(r.shape)

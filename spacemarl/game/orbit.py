@@ -13,9 +13,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from spacemarl.game.atmosphere import density_and_scale_height, geodetic_altitude
-from spacemarl.game.constants import MU_EARTH, OMEGA_EARTH, R_EARTH
-from spacemarl.game.gravity import (accel_harmonics, accel_j2, accel_two_body, j2_from_egm96,
-                                    load_egm96)
+from spacemarl.game.constants import J2_EARTH, MU_EARTH, OMEGA_EARTH, R_EARTH
+from spacemarl.game.gravity import accel_harmonics, accel_j2, accel_two_body, load_egm96
 
 __all__ = ["ForceModel", "propagate", "propagate_stm", "rv_to_coe", "coe_to_rv",
            "check_times", "earth_rotation"]
@@ -140,7 +139,7 @@ class ForceModel:
         rr = r[:, :, None] * r[:, None, :]
         J[:, :, :3] = -MU_EARTH / rn[:, None, None] ** 3 * (I3 - 3 * rr / rn2[:, None, None])
         if self.gravity == "j2":
-            k = -1.5 * j2_from_egm96() * MU_EARTH * R_EARTH**2
+            k = -1.5 * J2_EARTH * MU_EARTH * R_EARTH**2
             z = r[:, 2]
             c = np.array([1.0, 1.0, 3.0])
             q = c[None, :] - 5 * (z * z / rn2)[:, None]  # [B, 3]

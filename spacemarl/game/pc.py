@@ -7,7 +7,9 @@ Conventions (NASA CARA ``Pc2D_Foster``):
 * encounter frame: ``y = v/|v|``, ``z = (r x v)/|r x v|``, ``x = y x z``; the combined
   position covariance ``C1 + C2`` is projected on the (x, z) encounter plane, where the
   miss vector is ``(|r|, 0)``;
-* Pc is the integral of that 2-D Gaussian over the hard-body disk of radius ``hbr``.
+* Pc is the integral of that 2-D Gaussian over the hard-body disk of radius ``hbr``;
+  ``hbr = 0`` gives Pc = 0 and ``hbr = inf`` gives Pc = 1 (as CARA's PcCircle unit test);
+  a negative or NaN ``hbr`` is an error.
 
 Any consistent length unit works (Pc is dimensionless).
 
@@ -16,8 +18,13 @@ the larger sigma is exact (erfc); the remaining 1-D integral uses fixed-node qua
 Gauss-Hermite when the +-6 sigma window of the narrow Gaussian lies inside the disk, else
 Gauss-Legendre in ``x = c + w sin(psi)`` over that window clipped to the disk (which makes
 the chord's square-root edge analytic). The batch loop is a parallel numba kernel.
-Accuracy: ~1e-11 relative on the Alfano (2009) cases, <= 1e-7 on random geometries
-(tests/game/test_pc.py).
+
+Accuracy, measured against independent quadrature (tests/game/test_pc.py): relative error
+<= 1e-9 on the Alfano (2009) cases (worst 4.7e-10, case 8). On random geometries (sigmas
+0.01 to 30 hard-body radii, axis ratios up to 1000): absolute error <= 3e-8 (worst of 15,000:
+2.8e-8); relative error <= 1e-7 for 99 % of them and <= 2e-6 where Pc >= 1e-6. Where the Pc
+is tail-dominated (the miss several sigma outside the disk along both axes) the +-6 sigma
+window cuts mass off and a small Pc can be off by ~1e-4 relative (2.2e-4 at Pc = 1.7e-7).
 
 CLI: ``python -m spacemarl.game.pc FILE.cdm [...] [--hbr M]`` prints, per CDM file, the
 objects, TCA, miss distance, relative speed and Pc.
@@ -33,6 +40,8 @@ from typing import Sequence
 
 import numba
 import numpy as np
+
+from spacemarl.utils.jit import njit_cached
 
 __all__ = ["pc_foster", "pc_foster_encounter", "encounter_plane", "main"]
 
@@ -55,7 +64,7 @@ _CODE_MSG = {
     4: "cov_2x2 is not symmetric positive semi-definite",
 }
 
-_jit = numba.njit(cache=True, fastmath=False, error_model="numpy")
+_jit = njit_cached(fastmath=False, error_model="numpy")
 
 
 @_jit
@@ -86,7 +95,11 @@ def _pc_principal(xm: float, zm: float, sx: float, sz: float, R: float) -> float
 
 @_jit
 def _pc_plane(mx0: float, mz0: float, a: float, b: float, c: float, R: float) -> float:
-    """Pc for miss (mx0, mz0) and 2x2 covariance [[a, b], [b, c]]."""
+    """Pc for miss (mx0, mz0) and 2x2 covariance [[a, b], [b, c]]; R in [0, inf]."""
+    if R <= 0.0:  # a point has no area
+        return 0.0
+    if math.isinf(R):  # the disk is the whole plane
+        return 1.0
     half_tr = 0.5 * (a + c)
     rad = math.sqrt(0.25 * (a - c) ** 2 + b * b)
     lam_big = half_tr + rad
@@ -139,7 +152,7 @@ def _encounter(r: np.ndarray, v: np.ndarray, C: np.ndarray) -> tuple:
     return rn, x @ cx, z @ cx, z @ cz
 
 
-@numba.njit(parallel=True, cache=True)
+@njit_cached(parallel=True)
 def _pc_states_batch(r1, v1, C1, r2, v2, C2, R, out, code):
     for n in numba.prange(R.shape[0]):
         if _psd3_bad(C1[n]):
@@ -157,7 +170,7 @@ def _pc_states_batch(r1, v1, C1, r2, v2, C2, R, out, code):
         out[n] = _pc_plane(rn, 0.0, a, b, c, R[n])
 
 
-@numba.njit(parallel=True, cache=True)
+@njit_cached(parallel=True)
 def _pc_encounter_batch(miss, cov, R, out, code):
     for n in numba.prange(R.shape[0]):
         a, b1, b2, c = cov[n, 0, 0], cov[n, 0, 1], cov[n, 1, 0], cov[n, 1, 1]
@@ -187,9 +200,14 @@ def _position_block(C: np.ndarray | Sequence, name: str) -> np.ndarray:
 
 
 def _check_hbr(hbr: float | np.ndarray) -> np.ndarray:
+    """Hard-body radii as a float array; each must lie in [0, inf] (NaN and negatives raise)."""
     h = np.asarray(hbr, dtype=np.float64)
-    if not np.all(np.isfinite(h)) or np.any(h <= 0):
-        raise ValueError(f"hbr (hard-body radius) must be > 0 and finite, got {hbr!r}")
+    bad = ~(h >= 0)  # catches NaN as well as negatives
+    if np.any(bad):
+        where = ("" if h.ndim == 0 else
+                 " at hbr[" + ", ".join(str(int(i)) for i in np.argwhere(bad)[0]) + "]")
+        raise ValueError(f"hbr (hard-body radius) must be in [0, inf] (0 gives Pc = 0, inf gives "
+                         f"Pc = 1), got {float(h[bad].flat[0])!r}{where}")
     return h
 
 
@@ -224,8 +242,8 @@ def pc_foster(r1: np.ndarray | Sequence, v1: np.ndarray | Sequence, C1: np.ndarr
               r2: np.ndarray | Sequence, v2: np.ndarray | Sequence, C2: np.ndarray | Sequence,
               hbr: float | np.ndarray) -> float | np.ndarray:
     """Foster 2-D Pc from states at TCA and position covariances (3x3, or 6x6 whose
-    position block is used), with hard-body radius ``hbr``. Batched over leading axes;
-    returns a float for unbatched inputs, else an array."""
+    position block is used), with hard-body radius ``hbr`` in [0, inf] (0 gives Pc = 0, inf
+    gives 1). Batched over leading axes; returns a float for unbatched inputs, else an array."""
     arrs, R, batch = _states(r1, v1, C1, r2, v2, C2, hbr)
     out = np.zeros(R.shape[0])
     code = np.zeros(R.shape[0], dtype=np.int8)
@@ -238,7 +256,8 @@ def pc_foster_encounter(miss_xy: np.ndarray | Sequence, cov_2x2: np.ndarray | Se
                         hbr: float | np.ndarray) -> float | np.ndarray:
     """Foster Pc from an encounter-plane miss vector ``[..., 2]`` and covariance ``[..., 2, 2]``.
 
-    ``hbr`` is the hard-body radius (scalar or ``[...]``), in the units of ``miss_xy``.
+    ``hbr`` is the hard-body radius (scalar or ``[...]``), in the units of ``miss_xy``, in
+    [0, inf] (0 gives Pc = 0, inf gives 1).
     Returns a float for unbatched inputs, else an array of the broadcast batch shape.
     """
     miss = _as_batch(miss_xy, (2,), "miss_xy")

@@ -1,14 +1,15 @@
 """Chapter-5 experiment functions: outputs written, thesis values printed beside ours."""
 
+import csv
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from spacemarl.game import experiments
-from spacemarl.game.conjunction import ConjunctionScenario, pc_table, round_times
-from spacemarl.game.repeated import solve_exact
+from spacemarl.game import conjunction, experiments
+from spacemarl.game.conjunction import round_times
+from spacemarl.game.repeated import GameParams, solve_brute_force, solve_exact
 
 
 def test_table5_3_flags_the_4_8_row(tmp_path):
@@ -28,15 +29,70 @@ def test_fig5_1_writes_png(tmp_path):
     assert "0% with theta >= Pc" in text  # never move when the risk is acceptable
 
 
-def test_table5_8_and_n30_solves(tmp_path):
-    """n = 30 is solved exactly (its <= 5 s timing is measured by benchmarks/pc_throughput.py)."""
+def _hand_solved_tree(pc: np.ndarray, params: GameParams) -> dict:
+    """Subgame-perfect equilibria of the repeated game, solved by hand for Pc tables in which
+    waiting is over both thresholds in every round and one manoeuvre clears the risk:
+    pc[t, 0] > theta_i[t] >= pc[t, 1], pc[t, 2], with F > G_max.
+
+    * After anyone has moved no risk cost is left, so nobody moves again: value (0, 0).
+    * In state (nobody moved) at round t, with continuation V = value of round t + 1 in that
+      state (V = (0, 0) after round n), the stage game is
+      (move, move) = (-G_t, -G_t), (move, wait) = (-G_t, 0), (wait, move) = (0, -G_t),
+      (wait, wait) = (-F + V_1, -F + V_2).
+    * "row" rule: (wait, move) is an equilibrium (sat 2 waiting would pay F - V_2 > G_t) and
+      gives sat 1 its largest possible payoff, 0; no other equilibrium does (sat 1 gets 0
+      only if sat 2 surely moves). So V = (0, -G_t) at every round: sat 2 moves in round 1.
+    * "column" rule: the mirror image, sat 1 moves in round 1, V = (-G_1, 0).
+    * "utilitarian": every equilibrium has one move, so the sum is at most -G_t, attained by
+      both pure equilibria; the tie goes to sat 1's better one, as under "row".
+    """
+    n = pc.shape[0]
+    theta = np.array([[params.theta(i, t) for i in range(2)] for t in range(1, n + 1)])
+    assert params.F > params.G_max
+    assert np.all(pc[:, :1] > theta), "waiting must be over both thresholds in every round"
+    assert np.all(pc[:, 1:, None] <= theta[:, None, :]), "one manoeuvre must clear the risk"
+    g1 = params.G_max / params.kappa ** (n - 1)
+    return {"row": ({(None, 1): 1.0}, (0.0, -g1), "Force opponent to maneuver (opponent moves "
+                                                  "at step 1)"),
+            "column": ({(1, None): 1.0}, (-g1, 0.0), "Move at first instance"),
+            "utilitarian": ({(None, 1): 1.0}, (0.0, -g1), None)}
+
+
+def test_table5_8_strategies_are_the_hand_solved_equilibria(tmp_path, monkeypatch):
+    """Our Table 5.8 strategies (n = 2, 3, 4) and the n = 30 game against the game tree solved
+    by hand for the Pc tables the experiment computed (the thesis column is not used). The
+    n = 30 timing is measured by benchmarks/pc_throughput.py."""
+    used = {}
+    real = conjunction.pc_table
+
+    def recording(sc, n, dt_s):
+        used[n] = real(sc, n, dt_s)
+        return used[n]
+
+    monkeypatch.setattr(conjunction, "pc_table", recording)
     text = experiments.table5_8(tmp_path)
-    assert "Force opponent to maneuver" in text  # the thesis column is printed
-    assert (tmp_path / "table5_8.csv").exists()
-    sc = ConjunctionScenario()
-    sc.initial_states()
-    sol = solve_exact(pc_table(sc, 30, 720.0)["pc"])
-    assert abs(sum(sol.outcome.values()) - 1) < 1e-9
+    params = GameParams()  # what table5_8 uses, as its title line says
+    assert (f"G_max = {params.G_max:g}, kappa = {params.kappa:g}, F = {params.F:g}, theta0 = "
+            f"{params.theta0[0]:g}, beta = {params.beta:g})") in text
+    assert params.theta0[0] == params.theta0[1]
+    with open(tmp_path / "table5_8.csv", newline="") as f:
+        rows = {int(r["n"]): r for r in csv.DictReader(f)}
+    assert sorted(rows) == [2, 3, 4] and sorted(used) == [2, 3, 4, 30]
+    for n, tab in used.items():
+        expected = _hand_solved_tree(tab["pc"], params)
+        for rule, (outcome, value, wording) in expected.items():
+            sol = solve_exact(tab["pc"], params, rule)
+            assert sol.outcome.keys() == outcome.keys(), (n, rule)
+            for k, p in outcome.items():
+                assert sol.outcome[k] == pytest.approx(p, abs=1e-12), (n, rule)
+            np.testing.assert_allclose(sol.value, value, atol=1e-12)
+            if n <= 4:  # the exponential tree agrees with backward induction
+                bf = solve_brute_force(tab["pc"], params, rule)
+                np.testing.assert_allclose(bf.value, value, atol=1e-12)
+        if n in rows:
+            assert rows[n]["ours (row: best for sat 1)"] == expected["row"][2]
+            assert rows[n]["ours (column rule)"] == expected["column"][2]
+    assert f"n = 30 (12-min rounds): {_hand_solved_tree(used[30]['pc'], params)['row'][2]};" in text
 
 
 def test_round_times_validation():
