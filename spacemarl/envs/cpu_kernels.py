@@ -266,41 +266,50 @@ def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_m
 
 
 @_jit
-def place_sequentially(pool, half_width, separation2, fixed, fixed_separation2, out):
-    """Sequential rejection placement: point k takes the next pool candidate that keeps its separations.
+def place_sequentially(pool, half_width, separation2, fixed, fixed_separation2, out, placed, tries, max_tries):
+    """Sequential rejection placement, resumable: point k of world w takes the next pool candidate
+    that keeps its separations from points 0..k-1 and the fixed points.
 
-    pool [W, P, 2] U(0, 1) draws, in order, scaled to candidates in U(-half_width, half_width)^2;
+    pool [W, P, 2] U(0, 1) draws, used in order as candidates in U(-half_width, half_width)^2;
     separation2 [K, K] squared minimum distances (used for j < k; 0 means none); fixed [W, F, 2]
-    points every new point keeps ``fixed_separation2`` from.
-    Writes out [W, K, 2]; returns a [W] flag of worlds whose pool ran out (to be redrawn).
+    points every new point keeps ``fixed_separation2`` from. out [W, K, 2], placed [W] (points
+    placed so far) and tries [W] (candidates rejected for the current point) are read and updated,
+    so a world whose pool runs out continues with the next pool exactly where it stopped. A world
+    whose current point is rejected ``max_tries`` times in a row is jammed (no room left for it)
+    and starts over. Returns the number of worlds not yet complete.
     """
     n_worlds, n_cand = pool.shape[0], pool.shape[1]
     count, n_fixed = out.shape[1], fixed.shape[1]
-    failed = np.zeros(n_worlds, dtype=np.bool_)
+    unfinished = 0
     for w in range(n_worlds):
+        k = placed[w]
         ptr = 0
-        for k in range(count):
-            placed = False
-            while not placed and ptr < n_cand:
-                x = (2.0 * pool[w, ptr, 0] - 1.0) * half_width
-                y = (2.0 * pool[w, ptr, 1] - 1.0) * half_width
-                ptr += 1
-                placed = True
-                for j in range(k):
-                    dx, dy = x - out[w, j, 0], y - out[w, j, 1]
-                    if dx * dx + dy * dy < separation2[k, j]:
-                        placed = False
+        while k < count and ptr < n_cand:
+            x = (2.0 * pool[w, ptr, 0] - 1.0) * half_width
+            y = (2.0 * pool[w, ptr, 1] - 1.0) * half_width
+            ptr += 1
+            ok = True
+            for j in range(k):
+                dx, dy = x - out[w, j, 0], y - out[w, j, 1]
+                if dx * dx + dy * dy < separation2[k, j]:
+                    ok = False
+                    break
+            if ok and fixed_separation2 > 0.0:
+                for f in range(n_fixed):
+                    dx, dy = x - fixed[w, f, 0], y - fixed[w, f, 1]
+                    if dx * dx + dy * dy < fixed_separation2:
+                        ok = False
                         break
-                if placed and fixed_separation2 > 0.0:
-                    for f in range(n_fixed):
-                        dx, dy = x - fixed[w, f, 0], y - fixed[w, f, 1]
-                        if dx * dx + dy * dy < fixed_separation2:
-                            placed = False
-                            break
-                if placed:
-                    out[w, k, 0] = x
-                    out[w, k, 1] = y
-            if not placed:
-                failed[w] = True
-                break
-    return failed
+            if ok:
+                out[w, k, 0] = x
+                out[w, k, 1] = y
+                k += 1
+                tries[w] = 0
+            else:
+                tries[w] += 1
+                if tries[w] >= max_tries:  # jammed: start this world over
+                    k = 0
+                    tries[w] = 0
+        placed[w] = k
+        unfinished += k < count
+    return unfinished

@@ -61,12 +61,9 @@ class FusedStepper:
         # Mutable buffers: the env's (state, step counters, accumulators, contacts) and our own. The
         # kernels see numpy views of them, made by _bind() and remade after a copy or unpickling.
         scratch = torch.zeros(b, n, 8, dtype=dt)  # per-agent working values; [..., 2]: distance to goal
-        self.goal_dist = scratch[..., 2]
-        self.at_goal_t = torch.zeros(b, n, dtype=torch.bool)
-        self._buffers = {"state": env._state, "t": env.t, "acc": env.acc, "comm": env.comm_edges,
-                         "prev_contact": env._prev_contact, "step_len": torch.zeros(b, n, dtype=dt),
-                         "scratch": scratch, "at_goal": self.at_goal_t}
-        self._bind()
+        self._buffers = {"step_len": torch.zeros(b, n, dtype=dt), "scratch": scratch,
+                         "at_goal": torch.zeros(b, n, dtype=torch.bool)}
+        self.attach(env)
         self.no_action = torch.zeros(0, n, dtype=torch.long).numpy()
         self.np_dtype = self.state.dtype
         # distance thresholds in the state's dtype: the comparisons then match the torch path exactly
@@ -78,18 +75,32 @@ class FusedStepper:
         self._empty_graph = (torch.zeros(0, n, e, 6, dtype=dt).numpy(), torch.zeros(0, n, e, dtype=torch.bool).numpy(),
                              torch.zeros(0, n, e, dtype=dt).numpy())
 
+    def attach(self, env) -> None:
+        """Share ``env``'s mutable buffers (at construction, and again after the env is copied or unpickled)."""
+        self.env = env
+        self._buffers.update(state=env._state, t=env.t, acc=env.acc, comm=env.comm_edges,
+                             prev_contact=env._prev_contact)
+        self._make_views()
+        self._bind()
+
+    def _make_views(self) -> None:
+        self.goal_dist = self._buffers["scratch"][..., 2]
+        self.at_goal_t = self._buffers["at_goal"]
+
     def _bind(self) -> None:
         for name, tensor in self._buffers.items():
             setattr(self, name, tensor.numpy())
         self._bound = True
 
     def __getstate__(self) -> dict:
-        state = {k: v for k, v in self.__dict__.items() if k not in self._buffers}
-        state["_bound"] = False  # numpy views would be copied apart from their tensors: remake them
+        # numpy views and tensor views would be copied apart from their bases: leave them out, remake them
+        state = {k: v for k, v in self.__dict__.items() if k not in self._buffers and k != "goal_dist"}
+        state["_bound"] = False
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        self._make_views()
 
     def _parallel(self) -> bool:
         threads = torch.get_num_threads()

@@ -17,7 +17,7 @@ from torchrl.envs import EnvBase
 from spacemarl.envs import metrics as M
 from spacemarl.envs.config import EnvConfig
 from spacemarl.envs.dynamics import LinearStep, ground_step, orbit_step
-from spacemarl.envs.sampling import check_packable, sample_separated, sample_separated_sequential
+from spacemarl.envs.sampling import check_packable, placement_dtype, sample_separated
 from spacemarl.envs.scenarios import crossing_points
 from spacemarl.envs.tasks import TaskTargets
 from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
@@ -57,8 +57,10 @@ class SatelliteEnv(EnvBase):
         self.n_entities = cfg.n_entities
         self.steps_per_episode = cfg.steps_per_episode
         self.backend = self._choose_backend(cfg.backend)
-        self._rng = torch.Generator(device=self.device)
-        self._sampler = sample_separated_sequential if self.backend == "numba" else sample_separated
+        # One CPU generator for reset draws and observation noise, whatever the device: a seed gives
+        # the same episodes on both backends and every device, and its state (saved by checkpoints)
+        # restores every random stream of the env.
+        self._rng = torch.Generator()
         self._build_constants()
         self._check_feasible()
         self._build_specs()
@@ -129,10 +131,11 @@ class SatelliteEnv(EnvBase):
             else slice(n + g, e) if cfg.obstacle_motion == "natural" else None
         if cfg.dynamics == "ground":
             self._passive = None  # no drift on the ground: passive entities start and stay at rest
-        goal_sep = torch.full((g + self.n_obstacles,) * 2, cfg.goal_separation_km / L, dtype=dt)
+        # reset separations (CPU, float64: the sampler casts them to its placement dtype)
+        goal_sep = torch.full((g + self.n_obstacles,) * 2, cfg.goal_separation_km / L, dtype=torch.float64)
         goal_sep[g:, g:] = 0.0  # obstacles need not avoid each other
         self._target_sep = goal_sep
-        self._agent_sep = torch.full((n, n), cfg.agent_separation_km / L, dtype=dt)
+        self._agent_sep = torch.full((n, n), cfg.agent_separation_km / L, dtype=torch.float64)
 
     def _check_feasible(self) -> None:
         cfg, L = self.cfg, self.units.length_km
@@ -176,19 +179,40 @@ class SatelliteEnv(EnvBase):
         self.acc = torch.zeros(b, n, M.N_CHANNELS, dtype=dt, device=dev)
         self.comm_edges = torch.zeros(b, dtype=dt, device=dev)
         self._prev_contact = torch.zeros(b, n, e, dtype=torch.bool, device=dev)
-        # rendezvous goals are the landmarks themselves (a view); formation goals are matched each step
-        g = self.n_landmarks
-        self._goal_pos = self._state[:, n:n + g, :2] if self.cfg.task == "rendezvous" else \
-            torch.zeros(b, n, 2, dtype=dt, device=dev)
+        # formation goals are matched each step (rendezvous goals are views of the landmarks)
+        self._goal_pos = torch.zeros(b, n, 2, dtype=dt, device=dev) if self.cfg.task != "rendezvous" else None
         self.edge_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)  # torch path: last observation's graph
         self.dist_t = torch.zeros(n, e, b, dtype=dt, device=dev)
-        self._node_type = self._types.view(1, 1, e).expand(b, n, e)
         self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
         # world 0's entity positions [E, 2] per step of the current episode, for render_episode
         self._traj = torch.zeros(self.steps_per_episode + 1, e, 2, dtype=dt, device=dev)
+        self._traj_len = [0]  # a list, so that updating it skips nn.Module.__setattr__
+        self._make_views()
+
+    # Attributes that are views of other tensors. Pickling copies each view into a storage of its
+    # own (deepcopy would not, but goes through the same hooks), so they are left out of the pickled
+    # state and made again from their bases.
+    _VIEWS = ("_node_type", "_traj_rows", "_world0_pos")
+
+    def _make_views(self) -> None:
+        b, n, e, g = self.batch_size[0], self.n_agents, self.n_entities, self.n_landmarks
+        self._node_type = self._types.view(1, 1, e).expand(b, n, e)
         self._traj_rows = self._traj.unbind(0)  # views made once: recording is then a single copy
         self._world0_pos = self._state[0, :, :2]
-        self._traj_len = [0]  # a list, so that updating it skips nn.Module.__setattr__
+        if self.cfg.task == "rendezvous":  # rendezvous goals are the landmarks themselves
+            self._goal_pos = self._state[:, n:n + g, :2]
+
+    def __getstate__(self) -> dict:
+        state = {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+        if self.cfg.task == "rendezvous":
+            state["_goal_pos"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        super().__setstate__(state)
+        self._make_views()
+        if self._fused is not None:
+            self._fused.attach(self)
 
     # ------------------------------------------------------------------ TorchRL API
     def _set_seed(self, seed: int | None) -> None:
@@ -289,8 +313,8 @@ class SatelliteEnv(EnvBase):
         """Standard-normal draws [B, N, 4] for the agents' own-state noise (None without noise)."""
         if self._noise_sigma is None:
             return None
-        return torch.randn(self.batch_size[0], self.n_agents, 4, generator=self._rng, dtype=self.dtype,
-                           device=self.device)
+        eps = torch.randn(self.batch_size[0], self.n_agents, 4, generator=self._rng, dtype=self.dtype)
+        return eps.to(self.device)
 
     def _step_torch(self, action: torch.Tensor) -> tuple[dict, torch.Tensor, torch.Tensor]:
         """One step with plain torch ops on batch-last views (the reference implementation)."""
@@ -315,17 +339,22 @@ class SatelliteEnv(EnvBase):
 
     # ------------------------------------------------------------------ mechanics
     def _sample_worlds(self, m: int) -> torch.Tensor:
-        """Fresh [m, E, 4] states with SPEC 1 separations; agents at rest."""
-        cfg, L, dt, dev = self.cfg, self.units.length_km, self.dtype, self.device
+        """Fresh [m, E, 4] states with SPEC 1 separations; agents at rest.
+
+        Drawn on CPU from ``self._rng`` by the one sequential sampler (spacemarl/envs/sampling.py),
+        then moved to the device: the same for both backends and every device.
+        """
+        cfg, L, work = self.cfg, self.units.length_km, placement_dtype(self.dtype)
         n, g = self.n_agents, self.n_landmarks
         if cfg.scenario == "crossing":
-            return self._with_passive_velocity(self._sample_crossing(m))
-        targets = self._sampler(m, g + self.n_obstacles, cfg.target_spawn_km / L, self._target_sep,
-                                   self._rng, dt, dev)
-        obstacles = targets[:, g:]
-        agents = self._sampler(m, n, cfg.agent_spawn_km / L, self._agent_sep, self._rng, dt, dev,
-                                  fixed=obstacles, fixed_separation=cfg.agent_separation_km / L)
-        return self._with_passive_velocity(torch.cat([agents, targets], 1))
+            pos = self._sample_crossing(m, work)
+        else:
+            targets = sample_separated(m, g + self.n_obstacles, cfg.target_spawn_km / L, self._target_sep,
+                                       self._rng, work)
+            agents = sample_separated(m, n, cfg.agent_spawn_km / L, self._agent_sep, self._rng, work,
+                                      fixed=targets[:, g:], fixed_separation=cfg.agent_separation_km / L)
+            pos = torch.cat([agents, targets], 1)
+        return self._with_passive_velocity(pos).to(dtype=self.dtype, device=self.device)
 
     def _with_passive_velocity(self, pos: torch.Tensor) -> torch.Tensor:
         """[m, E, 2] positions -> [m, E, 4] states: agents at rest, passive entities on drift-free orbits."""
@@ -334,12 +363,13 @@ class SatelliteEnv(EnvBase):
             vel[:, self._passive, 1] = -2.0 * self.mean_motion * self.c_j2 * pos[:, self._passive, 0]
         return torch.cat([pos, vel], -1)
 
-    def _sample_crossing(self, m: int) -> torch.Tensor:
-        """[m, E, 2] positions of the two-satellite crossing scenario (spacemarl/envs/scenarios.py)."""
-        cfg, L, dt, dev = self.cfg, self.units.length_km, self.dtype, self.device
-        starts, goals = crossing_points(m, self._rng, dt, dev, L)
+    def _sample_crossing(self, m: int, work: torch.dtype) -> torch.Tensor:
+        """[m, E, 2] positions (CPU, dtype ``work``) of the two-satellite crossing scenario
+        (spacemarl/envs/scenarios.py)."""
+        cfg, L = self.cfg, self.units.length_km
+        starts, goals = crossing_points(m, self._rng, work, torch.device("cpu"), L)
         k = self.n_obstacles
-        obstacles = self._sampler(m, k, cfg.target_spawn_km / L, torch.zeros(k, k, dtype=dt), self._rng, dt, dev,
+        obstacles = sample_separated(m, k, cfg.target_spawn_km / L, torch.zeros(k, k), self._rng, work,
                                      fixed=torch.cat([starts, goals], 1),
                                      fixed_separation=cfg.agent_separation_km / L)
         return torch.cat([starts, goals, obstacles], 1)

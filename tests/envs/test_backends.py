@@ -1,27 +1,42 @@
 """The fused numba step and the plain torch step are two implementations of one environment.
 
-Both start from the same state and see the same actions and noise draws; every output (observations,
-graph, rewards, done flags, episode metrics) and the internal accumulators must agree over whole
-episodes, for every dynamics x task x info_mode and the reward/noise/motion variants.
+Both draw their resets from the one sampler and the env's one generator, so from the same seed they
+start from the same state (bit for bit), see the same actions and noise draws, and every output
+(observations, graph, rewards, done flags, episode metrics, reset outputs included) and the
+internal accumulators must agree over whole episodes: to 1e-10 in float64 (every dynamics x task x
+info_mode and the reward/noise/motion variants) and to float32 rounding in float32 (the same grid),
+with not one contact, goal or edge decision flipped.
 """
 from __future__ import annotations
 
+import copy
 import itertools
+import math
+import pickle
+import random
+import types
 
 import pytest
 import torch
 
 from spacemarl.envs import make_env
+from spacemarl.envs import metrics as M
 from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS
-from spacemarl.envs.sampling import sample_separated, sample_separated_sequential
+from spacemarl.envs.sampling import sample_separated
 from spacemarl.errors import ConfigError
 
 B = 12
+F64 = torch.float64
+# float32: the two step implementations round differently (summation order, fused products); over an
+# episode the outputs drift apart by up to ~1e-5 (O(1) positions, velocities and rewards)
+TOLERANCE = {torch.float64: dict(rtol=1e-10, atol=1e-12), torch.float32: dict(rtol=1e-4, atol=5e-5)}
+# accumulator channels that count decisions (exact integers in either dtype)
+COUNT_CHANNELS = [M.REACHED, M.COLL_STEPS, M.COLL_EVENTS, M.BURNS, M.CONNECTED]
 
 
-def _paired(**kw):
-    fused = make_env(num_envs=B, seed=3, dtype=torch.float64, backend="numba", **kw)
-    ref = make_env(num_envs=B, seed=3, dtype=torch.float64, backend="torch", **kw)
+def _paired(dtype=F64, **kw):
+    fused = make_env(num_envs=B, seed=3, dtype=dtype, backend="numba", **kw)
+    ref = make_env(num_envs=B, seed=3, dtype=dtype, backend="torch", **kw)
     assert fused.backend == "numba" and ref.backend == "torch"
     return fused, ref
 
@@ -32,45 +47,64 @@ def _assert_same(a, b, where):
         if u.dtype in (torch.bool, torch.long):
             assert torch.equal(u, v), f"{where}: {key} differs"
         else:
-            torch.testing.assert_close(u, v, rtol=1e-10, atol=1e-12, msg=f"{where}: {key} differs")
+            torch.testing.assert_close(u, v, **TOLERANCE[u.dtype], msg=f"{where}: {key} differs")
 
 
-def _run_episodes(episodes: int = 2, **kw) -> tuple[torch.Tensor, torch.Tensor, int]:
-    """Run both backends side by side, comparing every output on the way; returns the last
-    episode's metrics of each backend and the number of steps compared."""
-    fused, ref = _paired(**kw)
-    compared = 0
+def _at_goal(env) -> torch.Tensor:
+    """[B, N] whether each agent is within the goal radius, from the env's own state and goals."""
+    d = env.goal_pos - env.state[:, :env.n_agents, :2]
+    return (d * d).sum(-1).sqrt() < env.goal_radius
+
+
+def _flipped_decisions(fused, ref) -> dict[str, int]:
+    """How many contact, goal and counted (accumulator) decisions differ between the backends now."""
+    return {"contact": int((fused._prev_contact != ref._prev_contact).sum()),
+            "at_goal": int((_at_goal(fused) != _at_goal(ref)).sum()),
+            "counts": int((fused.acc[..., COUNT_CHANNELS] != ref.acc[..., COUNT_CHANNELS]).sum()),
+            "comm_edges": int((fused.comm_edges != ref.comm_edges).sum())}
+
+
+def _run_episodes(episodes: int = 2, dtype=F64, **kw) -> tuple[torch.Tensor, torch.Tensor, int, dict]:
+    """Run both backends side by side from their own resets, comparing every output on the way;
+    returns the last episode's metrics of each backend, the number of steps compared and the
+    flipped decisions summed over all steps."""
+    fused, ref = _paired(dtype, **kw)
+    compared, flips = 0, dict.fromkeys(("contact", "at_goal", "counts", "comm_edges"), 0)
     gen = torch.Generator().manual_seed(11)
+    tol = TOLERANCE[dtype]
     for ep in range(episodes):
-        td_f = fused.reset()
-        ref.reset()
-        ref.state.copy_(fused.state)  # the two samplers draw differently; start both from one state
-        fused.set_seed(100 + ep)
-        ref.set_seed(100 + ep)
-        td_f = fused.set_physical_state(agent_pos=fused.physical_state()["agent_pos"])
-        td_r = ref.set_physical_state(agent_pos=fused.physical_state()["agent_pos"])
+        td_f, td_r = fused.reset(), ref.reset()
+        assert torch.equal(fused.state, ref.state), f"{kw} reset {ep}: the backends reset to different states"
         _assert_same(td_f, td_r, f"{kw} reset {ep}")
         for step in range(fused.steps_per_episode):
             action = torch.randint(0, 5, (B, fused.n_agents), generator=gen)
             td_f.set(("agents", "action"), action)
             td_r.set(("agents", "action"), action.clone())
             out_f, out_r = fused.step(td_f)["next"], ref.step(td_r)["next"]
-            _assert_same(out_f, out_r, f"{kw} episode {ep} step {step}")
+            where = f"{kw} episode {ep} step {step}"
+            flipped = _flipped_decisions(fused, ref)  # the first place a rounding difference would show
+            assert sum(flipped.values()) == 0, f"{where}: flipped decisions {flipped}"
+            _assert_same(out_f, out_r, where)
+            for k, v in flipped.items():
+                flips[k] += v
             compared += 1
             td_f, td_r = out_f, out_r
         assert bool(td_f["done"].all())
-        torch.testing.assert_close(fused.acc, ref.acc, rtol=1e-10, atol=1e-12)
-        torch.testing.assert_close(fused.comm_edges, ref.comm_edges)
-        torch.testing.assert_close(fused.state, ref.state, rtol=1e-10, atol=1e-12)
-    return td_f["episode_metrics"], td_r["episode_metrics"], compared
+        torch.testing.assert_close(fused.acc, ref.acc, **tol)
+        torch.testing.assert_close(fused.comm_edges, ref.comm_edges, **tol)
+        torch.testing.assert_close(fused.state, ref.state, **tol)
+    return td_f["episode_metrics"], td_r["episode_metrics"], compared, flips
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 @pytest.mark.parametrize("dynamics,task,info_mode",
                          list(itertools.product(DYNAMICS, TASKS, INFO_MODES)))
-def test_backends_agree(dynamics, task, info_mode):
-    fused, ref, steps = _run_episodes(dynamics=dynamics, task=task, info_mode=info_mode, n_agents=3, n_obstacles=2)
+def test_backends_agree(dynamics, task, info_mode, dtype):
+    fused, ref, steps, flips = _run_episodes(dtype=dtype, dynamics=dynamics, task=task, info_mode=info_mode,
+                                             n_agents=3, n_obstacles=2)
     assert steps == 2 * (25 if task == "rendezvous" else 30)
-    torch.testing.assert_close(fused, ref, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(fused, ref, **TOLERANCE[dtype])
+    assert sum(flips.values()) == 0, f"flipped decisions: {flips}"
     assert bool((fused[:, 0] >= 0).all() & (fused[:, 0] <= 1).all())  # success rate is a fraction
 
 
@@ -86,27 +120,10 @@ def test_backends_agree(dynamics, task, info_mode):
 ])
 def test_backends_agree_on_variants(variant):
     kw = dict(dynamics="cw", task="rendezvous", info_mode="graph", n_agents=3, n_obstacles=3) | variant
-    fused, ref, steps = _run_episodes(**kw)
+    fused, ref, steps, flips = _run_episodes(**kw)
     assert steps == 2 * make_env(num_envs=1, **kw).steps_per_episode
     torch.testing.assert_close(fused, ref, rtol=1e-10, atol=1e-12)
-
-
-def test_float32_backends_agree_closely():
-    fused = make_env(num_envs=64, seed=0, backend="numba")
-    ref = make_env(num_envs=64, seed=0, backend="torch")
-    fused.reset()
-    ref.reset()
-    ref.state.copy_(fused.state)
-    td_f = fused.set_physical_state(agent_pos=fused.physical_state()["agent_pos"])
-    td_r = ref.set_physical_state(agent_pos=fused.physical_state()["agent_pos"])
-    for _ in range(fused.steps_per_episode):
-        a = torch.randint(0, 5, (64, 3))
-        td_f.set(("agents", "action"), a)
-        td_r.set(("agents", "action"), a)
-        td_f, td_r = fused.step(td_f)["next"], ref.step(td_r)["next"]
-        torch.testing.assert_close(td_f["agents", "node_features"], td_r["agents", "node_features"],
-                                   rtol=1e-4, atol=1e-5)
-    torch.testing.assert_close(td_f["episode_metrics"], td_r["episode_metrics"], rtol=1e-4, atol=1e-4)
+    assert sum(flips.values()) == 0, f"flipped decisions: {flips}"
 
 
 def test_auto_backend_and_bad_choices():
@@ -122,38 +139,177 @@ def test_auto_backend_and_bad_choices():
         make_env(num_envs=2, dynamics="ground", contact_margin=0.0)
 
 
-@pytest.mark.parametrize("sampler", [sample_separated, sample_separated_sequential])
-def test_samplers_keep_separations_and_bounds(sampler):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_sampler_keeps_separations_and_bounds(dtype):
     g = torch.Generator().manual_seed(0)
-    sep = torch.full((7, 7), 0.3, dtype=torch.float64)
+    sep = torch.full((7, 7), 0.3, dtype=F64)
     sep[4:, 4:] = 0.0  # the last three need not avoid each other
-    fixed = torch.rand(3000, 2, 2, generator=g, dtype=torch.float64) * 0.2
-    pts = sampler(3000, 7, 0.8, sep, g, torch.float64, torch.device("cpu"), fixed=fixed, fixed_separation=0.25)
-    assert pts.shape == (3000, 7, 2) and float(pts.abs().max()) <= 0.8
-    d = torch.cdist(pts, pts)
+    fixed = torch.rand(3000, 2, 2, generator=g, dtype=dtype) * 0.2
+    pts = sample_separated(3000, 7, 0.8, sep, g, dtype, torch.device("cpu"), fixed=fixed, fixed_separation=0.25)
+    assert pts.shape == (3000, 7, 2) and pts.dtype == dtype and float(pts.abs().max()) <= 0.8
+    d = torch.cdist(pts.double(), pts.double())
     need = (sep > 0) & ~torch.eye(7, dtype=torch.bool)
-    assert float(d[:, need].min()) >= 0.3
-    assert float(torch.cdist(pts, fixed).min()) >= 0.25
+    assert float(d[:, need].min()) >= 0.3 * (1 - 1e-6)
+    assert float(torch.cdist(pts.double(), fixed.double()).min()) >= 0.25 * (1 - 1e-6)
 
 
-@pytest.mark.parametrize("sampler", [sample_separated, sample_separated_sequential])
-def test_samplers_place_sequentially(sampler):
-    """Two points 0.5 apart in [-1, 1]^2: the first is uniform; the second is uniform off its disc."""
+def _sequential_in_plain_python(n: int, sep: list[list[float]], half_width: float, seed: int) -> torch.Tensor:
+    """Reference sequential placement: point k is redrawn uniformly until it keeps sep[k][j] from
+    every point j < k placed before it. [n, K, 2]."""
+    rng, out = random.Random(seed), []
+    for _ in range(n):
+        pts: list[tuple[float, float]] = []
+        while len(pts) < len(sep):
+            x, y = rng.uniform(-half_width, half_width), rng.uniform(-half_width, half_width)
+            if all((x - a) ** 2 + (y - b) ** 2 >= sep[len(pts)][j] ** 2 for j, (a, b) in enumerate(pts)):
+                pts.append((x, y))
+        out.append(pts)
+    return torch.tensor(out, dtype=F64)
+
+
+def test_sampler_matches_a_plain_python_sequential_sampler():
+    """Four points in [-1, 1]^2: point 1 must be 1.2 from point 0, points 2 and 3 0.5 from point 1 and
+    each other (not from point 0). Sequential placement leaves points 2 and 3 uniform off point 1's
+    disc, independent of where point 1's rejected candidates fell (near point 0); a round-based sampler
+    that redraws all conflicting points at once also keeps them off those earlier positions of point 1,
+    i.e. away from point 0 (P(|p_k - p_0| < 1) about 0.04 too low)."""
+    sep = [[0.0, 1.2, 0.0, 0.0], [1.2, 0.0, 0.5, 0.5], [0.0, 0.5, 0.0, 0.5], [0.0, 0.5, 0.5, 0.0]]
+    n = 20000
+    ref = _sequential_in_plain_python(n, sep, 1.0, seed=0)
+    pts = sample_separated(n, 4, 1.0, torch.tensor(sep, dtype=F64), torch.Generator().manual_seed(5), F64,
+                           torch.device("cpu"))
+    for k in (2, 3):
+        got = float(((pts[:, k] - pts[:, 0]).norm(dim=-1) < 1.0).double().mean())
+        want = float(((ref[:, k] - ref[:, 0]).norm(dim=-1) < 1.0).double().mean())
+        se = math.sqrt(2 * want * (1 - want) / n)  # of the difference of two independent estimates
+        assert abs(got - want) < 4 * se, f"point {k}: P(|p - p0| < 1) = {got:.4f}, sequential {want:.4f}"
+    for k in (1, 2, 3):  # and where the points land: the marginal of |p_k| matches too
+        got = float((pts[:, k].norm(dim=-1) < 0.6).double().mean())
+        want = float((ref[:, k].norm(dim=-1) < 0.6).double().mean())
+        assert abs(got - want) < 4 * math.sqrt(2 * want * (1 - want) / n), f"point {k}: P(|p| < 0.6)"
+
+
+@pytest.fixture(scope="module")
+def four_agents_reference() -> torch.Tensor:
+    """Plain-Python sequential placement of 4 agents 0.8 km apart in the default 2 x 2 km arena."""
+    sep = [[0.0 if i == j else 0.8 for j in range(4)] for i in range(4)]
+    return _sequential_in_plain_python(20000, sep, 1.0, seed=0)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_env_resets_are_sequential_placements(backend, four_agents_reference):
+    """The env's reset distribution itself: 4 agents 0.8 km apart (no obstacles) have the same mean
+    distance from the centre and mean pairwise distance as plain sequential placement. (Redrawing
+    whole worlds whenever a short pool of candidates ran out favoured roomy, spread-out worlds:
+    the last agent sat about 7.5 standard errors closer to the centre.)"""
+    ref = four_agents_reference
+    env = make_env(num_envs=ref.shape[0], seed=0, dtype=F64, backend=backend, n_agents=4, n_obstacles=0,
+                   agent_separation_km=0.8)
+    env.reset()
+    pts = env.physical_state()["agent_pos"]
+    stats = {f"|p{k}|": lambda p, k=k: p[:, k].norm(dim=-1) for k in range(4)}
+    stats["mean pairwise distance"] = lambda p: torch.cdist(p, p).sum((1, 2)) / 12
+    for name, f in stats.items():
+        a, b = f(pts), f(ref)
+        z = float((a.mean() - b.mean()) / ((a.var() + b.var()) / a.numel()).sqrt())
+        assert abs(z) < 4, f"{name}: mean {float(a.mean()):.4f}, sequential placement {float(b.mean()):.4f} (z = {z:.1f})"
+
+
+def test_sampler_places_each_point_uniformly_off_the_earlier_ones():
+    """Four points 0.8 apart in [-1, 1]^2. Given the points before it, sequential placement puts the
+    last one uniformly on the free part of the square, so P(it lands within 1.2 of point 0) equals
+    the average over samples of |free and within 1.2| / |free| (estimated here by Monte Carlo from the
+    sampled points themselves). The round-based sampler misses by about 7 standard errors."""
     g = torch.Generator().manual_seed(1)
-    sep = torch.tensor([[0.0, 0.5], [0.5, 0.0]], dtype=torch.float64)
-    pts = sampler(40000, 2, 1.0, sep, g, torch.float64, torch.device("cpu"))
-    first, second = pts[:, 0], pts[:, 1]
-    assert abs(float(first.var(0).mean()) - 1 / 3) < 0.01  # U(-1, 1) variance
-    assert float((first - second).norm(dim=-1).min()) >= 0.5
-    # first point in the corner square [0.5, 1]^2: the second lands there with probability
-    # (area of the corner square outside the disc) / (area of the arena outside the disc)
-    corner = (first > 0.5).all(-1)
-    in_corner = (second[corner] > 0.5).all(-1).double().mean()
-    # Monte Carlo estimate of that ratio, averaged over first points in the corner
-    u = torch.rand(corner.sum(), 4000, 2, generator=g, dtype=torch.float64) * 2 - 1
-    free = (u - first[corner].unsqueeze(1)).norm(dim=-1) >= 0.5
-    expected = ((u > 0.5).all(-1) & free).double().sum(1) / free.double().sum(1)
-    assert abs(float(in_corner) - float(expected.mean())) < 0.01
+    k, n, m = 3, 40000, 64  # m candidates per sample: their noise adds only 1/m to the variance
+    sep = torch.full((4, 4), 0.8, dtype=F64)
+    pts = sample_separated(n, 4, 1.0, sep, g, F64, torch.device("cpu"))
+    assert abs(float(pts[:, 0].var(0).mean()) - 1 / 3) < 0.01  # point 0: U(-1, 1) variance
+    mc = torch.Generator().manual_seed(2)
+    observed, expected = [], []
+    for rows in torch.split(pts, 8000):
+        u = torch.rand(rows.shape[0], m, 2, generator=mc, dtype=F64) * 2 - 1  # candidates for point k
+        dx, dy = u[..., 0, None] - rows[:, None, :k, 0], u[..., 1, None] - rows[:, None, :k, 1]
+        d2 = dx * dx + dy * dy  # [rows, m, k] squared distances to the earlier points
+        free = (d2 >= 0.8**2).all(-1)
+        near = d2[..., 0] < 1.2**2
+        ok = free.sum(1) > 0  # rows with some free candidate (a condition on the earlier points only)
+        expected.append((free & near).sum(1)[ok] / free.sum(1)[ok])
+        observed.append(((rows[:, k] - rows[:, 0]).norm(dim=-1) < 1.2)[ok].double())
+    diff = torch.cat(observed) - torch.cat(expected)
+    z = float(diff.mean() / (diff.std() / math.sqrt(diff.numel())))
+    assert abs(z) < 4, f"last point near point 0: {float(diff.mean()):+.4f} from sequential placement (z = {z:.1f})"
+
+
+def test_sampler_restarts_jammed_worlds_and_rejects_impossible_separations():
+    """Two points 2.2 apart in [-1, 1]^2: a first point near the centre leaves no room for the second;
+    such worlds start over, and every world ends with a valid pair. 3 km apart never fits."""
+    cpu = torch.device("cpu")
+    pts = sample_separated(200, 2, 1.0, torch.tensor([[0.0, 2.2], [2.2, 0.0]]), torch.Generator().manual_seed(0),
+                           F64, cpu)
+    assert float((pts[:, 0] - pts[:, 1]).norm(dim=-1).min()) >= 2.2
+    with pytest.raises(ConfigError, match="could not place 2 entities.*smaller separations"):
+        sample_separated(2, 2, 1.0, torch.tensor([[0.0, 3.0], [3.0, 0.0]]), torch.Generator().manual_seed(0), F64, cpu)
+    on_gpu = types.SimpleNamespace(device=torch.device("cuda", 0))  # stands in for a CUDA generator
+    with pytest.raises(ValueError, match="needs a CPU generator.*cuda:0.*valid: torch.Generator"):
+        sample_separated(2, 2, 1.0, torch.zeros(2, 2), on_gpu, F64, cpu)
+
+
+RESET_CASES = [dict(), dict(dtype=torch.float64, n_agents=5, n_obstacles=4),
+               dict(task="trailing", goal_motion="natural", obstacle_motion="natural", noise_sigma=[0.05]),
+               dict(scenario="crossing", n_agents=2, n_obstacles=3)]
+
+
+@pytest.mark.parametrize("kw", RESET_CASES, ids=["default", "float64", "natural-noise", "crossing"])
+def test_same_seed_gives_the_same_resets_on_both_backends(kw):
+    """One sampler and one CPU generator: full and partial resets are identical on every backend."""
+    kw = dict(kw)
+    dtype = kw.pop("dtype", torch.float32)
+    envs = [make_env(num_envs=33, seed=7, dtype=dtype, backend=b, **kw) for b in ("numba", "torch")]
+    mask = torch.zeros(33, dtype=torch.bool)
+    mask[::3] = True
+    outs = []
+    for env in envs:
+        first = env.reset()
+        s0 = env.state.clone()
+        td = first.clone().set("_reset", mask.unsqueeze(-1))
+        second = env.reset(td)
+        outs.append((first, s0, second, env.state.clone()))
+    (f1, s1, f2, s2), (r1, t1, r2, t2) = outs
+    assert torch.equal(s1, t1) and torch.equal(s2, t2)
+    assert torch.equal(s2[~mask], s1[~mask]) and not torch.equal(s2[mask], s1[mask])  # only masked worlds redrawn
+    _assert_same(f1, r1, "full reset")
+    _assert_same(f2, r2, "partial reset")
+
+
+def test_other_dtypes_reset_to_the_float64_scenarios():
+    """dtypes the kernels do not run (float16 here) are placed in float64, then rounded."""
+    half = make_env(num_envs=8, seed=2, dtype=torch.float16)
+    full = make_env(num_envs=8, seed=2, dtype=torch.float64)
+    assert half.backend == "torch"
+    half.reset(), full.reset()
+    assert torch.equal(half.state, full.state.half())
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_same_seed_gives_the_same_resets_on_cuda():
+    cpu = make_env(num_envs=64, seed=7, backend="torch", noise_sigma=[0.05])
+    gpu = make_env(num_envs=64, seed=7, backend="torch", noise_sigma=[0.05], device="cuda")
+    cpu.reset(), gpu.reset()
+    assert torch.equal(cpu.state, gpu.state.cpu())
+
+
+def test_rng_state_restores_the_reset_and_noise_streams():
+    """What checkpoints save (the env generator's state) replays the same resets and noise."""
+    env = make_env(num_envs=16, seed=1, noise_sigma=[0.1, 0.1])
+    env.reset()
+    saved = env._rng.get_state()
+    runs = []
+    for _ in range(2):
+        env._rng.set_state(saved)
+        td = env.reset()
+        runs.append((env.state.clone(), td["agents", "observation"].clone()))
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
 
 
 def test_multithreaded_kernels_agree_with_reference():
@@ -238,17 +394,52 @@ def test_ground_contact_uses_the_state_as_written():
     assert float(outs[0][0, 0]) < 0.0 < float(outs[0][1, 0])  # overlapping agents are pushed apart
 
 
-def test_deepcopy_and_pickle_keep_the_fused_env_working():
-    import copy
-    import pickle
-    env = make_env(num_envs=3, episode_length=3)
-    for clone in (copy.deepcopy(env), pickle.loads(pickle.dumps(env))):
-        td = clone.reset()
-        start = clone.state.clone()
-        for _ in range(3):
-            td.set(("agents", "action"), torch.ones(3, 3, dtype=torch.long))
-            td = clone.step(td)["next"]
-        assert bool(td["done"].all()) and not torch.equal(clone.state, start)
+def _run_recorded(env, actions: list[torch.Tensor]) -> list[dict[str, torch.Tensor]]:
+    """Reset, then step ``actions``; after each, the outputs, goals, physical state, recorded world-0
+    trajectory and the env's own goal distances (snapshots)."""
+    rows = []
+    td = env.reset()
+    for k in range(len(actions) + 1):
+        if k:
+            td.set(("agents", "action"), actions[k - 1])
+            td = env.step(td)["next"]
+        row = {f"out/{'/'.join(key) if isinstance(key, tuple) else key}": td[key].clone()
+               for key in td.keys(True, True)}
+        row |= {f"physical/{name}": v.clone() for name, v in env.physical_state().items()}
+        row["goal_pos"] = env.goal_pos.clone()
+        row["trajectory"] = env._traj[:env._traj_len[0]].clone()
+        row["goal_dist"] = env._observe()[1].clone()
+        rows.append(row)
+    return rows
+
+
+@pytest.mark.parametrize("task", ["rendezvous", "cluster"])
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_deepcopied_and_unpickled_envs_run_like_the_original(backend, task):
+    """A deep copy and a pickle round trip (taken mid-episode) reset and step exactly like the original:
+    same observations, goals (rendezvous: views of the moving landmarks), physical state, recorded
+    trajectory (what render_episode draws) and goal distances; and they share nothing with it."""
+    env = make_env(num_envs=3, seed=5, dtype=F64, backend=backend, task=task, episode_length=5,
+                   goal_motion="natural", obstacle_motion="natural", noise_sigma=[0.01])
+    td = env.reset()
+    env.step(td.set(("agents", "action"), torch.ones(3, 3, dtype=torch.long)))
+    clones = {"deepcopy": copy.deepcopy(env), "pickle": pickle.loads(pickle.dumps(env))}
+    actions = [torch.randint(0, 5, (3, 3), generator=torch.Generator().manual_seed(k)) for k in range(4)]
+    want = _run_recorded(env, actions)
+    final = env.state.clone()
+    for row in want:  # the original itself is consistent: goals, trajectory and goal distances are live
+        pos = row["physical/agent_pos"]
+        if task == "rendezvous":
+            torch.testing.assert_close(row["goal_pos"], row["physical/landmark_pos"])
+        torch.testing.assert_close(row["goal_dist"], (row["goal_pos"] - pos).norm(dim=-1))
+    torch.testing.assert_close(want[-1]["trajectory"][:, :3], torch.stack([r["physical/agent_pos"][0] for r in want]))
+    for name, clone in clones.items():
+        got = _run_recorded(clone, actions)
+        for k, (g, w) in enumerate(zip(got, want)):
+            assert g.keys() == w.keys()
+            for key in w:
+                assert torch.equal(g[key], w[key]), f"{name}: {key} differs after {k} steps"
+        assert torch.equal(env.state, final), f"running the {name} changed the original"
 
 
 def test_dense_resets_are_placed_by_both_samplers():

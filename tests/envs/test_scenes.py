@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from spacemarl.envs import make_env
+from spacemarl.envs.units import MU_EARTH_KM3_S2, R_EARTH_KM, schweighart_sedwick_c
 
 from .helpers import run_episode, step
 
@@ -131,19 +132,41 @@ def test_observation_noise_only_on_the_noisy_agent_and_noise_agent_type():
     assert types[0].item() == 3 and types[1].item() == 0  # noise_agent, agent
 
 
-def test_natural_obstacles_follow_drift_free_orbits():
-    env = make_env("cw", n_agents=1, n_obstacles=2, num_envs=8, seed=2, dtype=F64, obstacle_motion="natural")
+@pytest.mark.parametrize("dynamics", ["cw", "cw_j2"])
+def test_natural_obstacles_follow_drift_free_orbits(dynamics):
+    """Natural obstacles start on drift-free relative orbits (x' = 0, y' = -2 n c x), whose closed form
+    is the ellipse x = x0 cos wt, y = y0 - (2 n c / w) x0 sin wt, with w = n sqrt(2 - c^2) (c = 1, w = n
+    for Clohessy-Wiltshire): the orbit centre (0, y - 2 n c x' / w^2) never moves along track, and
+    after one period 2 pi / w every obstacle is back where it started."""
+    r = R_EARTH_KM + 400.0
+    n = math.sqrt(MU_EARTH_KM3_S2 / r**3)
+    c = schweighart_sedwick_c(400.0, 45.0) if dynamics == "cw_j2" else 1.0
+    w = n * math.sqrt(2.0 - c * c)
+    steps = 64
+    dt = 2.0 * math.pi / w / steps  # one period in `steps` steps
+    env = make_env(dynamics, n_agents=1, n_obstacles=3, num_envs=8, seed=2, dtype=F64, obstacle_motion="natural",
+                   dt_s=dt, episode_length=steps)
     env.reset()
-    p0 = env.physical_state()["obstacle_pos"].clone()
-    outs = [step(env, [[0]] * 8) for _ in range(env.steps_per_episode)]
-    assert outs
-    p1 = env.physical_state()["obstacle_pos"]
-    assert float((p1 - p0).abs().max()) > 1e-3  # they move
-    # drift-free: radial coordinate stays within the initial ellipse, no secular along-track drift
-    n = env.mean_motion / 300.0
-    t = env.steps_per_episode * 30.0
-    x0 = p0[..., 0]
-    assert torch.allclose(p1[..., 0], x0 * math.cos(n * t), atol=1e-9)
+    start = env.physical_state()
+    x0, y0 = start["obstacle_pos"][..., 0], start["obstacle_pos"][..., 1]
+    assert float(x0.abs().min()) > 0.0 and float(x0.abs().max()) > 0.3  # the ellipses are not degenerate
+    assert torch.equal(start["obstacle_vel"][..., 0], torch.zeros_like(x0))
+    torch.testing.assert_close(start["obstacle_vel"][..., 1], -2.0 * n * c * x0, rtol=1e-12, atol=0.0)
+    for k in range(1, steps + 1):
+        step(env, [[0]] * 8)
+        ps = env.physical_state()
+        (x, y), (vx, vy) = ps["obstacle_pos"].unbind(-1), ps["obstacle_vel"].unbind(-1)
+        t = k * dt
+        torch.testing.assert_close(x, x0 * math.cos(w * t), rtol=0.0, atol=1e-9, msg=f"x after {k} steps")
+        torch.testing.assert_close(y, y0 - 2.0 * n * c / w * x0 * math.sin(w * t), rtol=0.0, atol=1e-9,
+                                   msg=f"y after {k} steps")
+        # no along-track drift: the centre of the ellipse stays at (0, y0)
+        torch.testing.assert_close(y - 2.0 * n * c * vx / w**2, y0, rtol=0.0, atol=1e-9, msg=f"centre after {k} steps")
+        torch.testing.assert_close(vy + 2.0 * n * c * x, torch.zeros_like(x), rtol=0.0, atol=1e-12)
+        if k == steps // 2:  # half a period: mirrored through the centre, so they do move
+            torch.testing.assert_close(x, -x0, rtol=0.0, atol=1e-9)
+    torch.testing.assert_close(ps["obstacle_pos"], start["obstacle_pos"], rtol=0.0, atol=1e-9)
+    torch.testing.assert_close(ps["obstacle_vel"], start["obstacle_vel"], rtol=0.0, atol=1e-12)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
