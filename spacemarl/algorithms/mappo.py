@@ -94,7 +94,7 @@ class MAPPO(Algorithm):
 
     @classmethod
     def validate(cls, cfg: Any) -> None:
-        a, model, info = cfg.algorithm, cfg.model.name, cfg.env.info_mode
+        a, model, info = cfg.algorithm, cfg.model.name, getattr(cfg.env, "info_mode", None)
         for key in ("lr", "clip_epsilon", "gamma", "gae_lambda"):
             check_range(f"algorithm.{key}", getattr(a, key), 0.0, 1.0, low_inclusive=False)
         for key in ("ppo_epochs", "num_minibatches", "chunk_length", "episodes_per_iteration"):

@@ -80,6 +80,10 @@ class EnvConfig:
     def n_entities(self) -> int:
         return self.n_agents + self.n_landmarks + self.n_obstacles
 
+    def describe(self) -> str:
+        """One line naming the env, for tables and logs."""
+        return f"{self.dynamics}/{self.task}, N={self.n_agents}, M={self.n_obstacles}"
+
     def noise_per_agent(self) -> list[float]:
         sig = [float(s) for s in self.noise_sigma]
         return sig + [0.0] * (self.n_agents - len(sig))

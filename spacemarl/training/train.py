@@ -38,8 +38,7 @@ def train(cfg: RunConfig) -> dict:
         summary.update(_extra_evaluations(cfg, run_dir, experiment))
     atomic_write_json(run_dir / "summary.json", summary)
     print(format_table(final, experiment.env.metric_names,
-                       title=f"{cfg.algorithm.name} on {cfg.env.dynamics}/{cfg.env.task}, "
-                             f"N={cfg.env.n_agents}, M={cfg.env.n_obstacles}"))
+                       title=f"{cfg.algorithm.name} on {cfg.env.describe()}"))
     print(f"summary: {run_dir / 'summary.json'}")
     return summary
 
