@@ -1,6 +1,6 @@
 """Structured run configuration: the one source of truth for every setting.
 
-Hydra YAML files under ``conf/`` only choose group options and override these defaults.
+Hydra YAML files under ``spacemarl/conf/`` only choose group options and override these defaults.
 """
 from __future__ import annotations
 

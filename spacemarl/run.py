@@ -11,7 +11,7 @@ from spacemarl.config import RunConfig, register_configs, validate
 from spacemarl.errors import ConfigError
 
 register_configs()
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+CONF_DIR = str(Path(__file__).resolve().parent / "conf")  # inside the package: installed wheels carry it
 
 
 def dispatch(cfg: RunConfig) -> dict:
