@@ -1,0 +1,6 @@
+# A trivial test learner (tests/training/plugin/bandit.py): hyperparameters in BanditConfig.
+defaults:
+  - BanditConfig
+  - _self_
+
+name: bandit
