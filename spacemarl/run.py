@@ -10,8 +10,32 @@ from omegaconf import DictConfig, OmegaConf
 from spacemarl.config import RunConfig, register_configs, validate
 from spacemarl.errors import ConfigError
 
-register_configs()
+
+
 CONF_DIR = str(Path(__file__).resolve().parent / "conf")  # inside the package: installed wheels carry it
+
+
+def register_launchers() -> None:
+    """spacemarl's launchers (hydra_plugins.spacemarl_launchers) in Hydra's plugin registry.
+
+    Hydra finds them by scanning the ``hydra_plugins`` namespace in an installed wheel, but not in
+    every editable install; registering them here makes ``hydra/launcher=...`` work in both. The
+    launcher configs of conf/hydra/launcher/ replace the plugins' configs of the same name (which
+    Hydra would otherwise merge in as schemas, with a deprecation warning).
+    """
+    from hydra.core.config_store import ConfigStore
+    from hydra.core.plugins import Plugins
+    from hydra_plugins.spacemarl_launchers import LAUNCHERS
+    plugins = Plugins.instance()  # the scan that imports the plugins (and so their configs) happens here
+    for cls in LAUNCHERS:
+        plugins.register(cls)
+    group = ConfigStore.instance().repo.get("hydra", {}).get("launcher", {})
+    for f in (Path(CONF_DIR) / "hydra" / "launcher").glob("*.yaml"):
+        group.pop(f.name, None)
+
+
+register_configs()
+register_launchers()
 
 
 def dispatch(cfg: RunConfig) -> dict:

@@ -196,7 +196,9 @@ def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sw
 
 
 def rerun_command(job: Job, sweep_dir: Path) -> str:
+    """The command that reruns ``job`` alone into ``sweep_dir``, with the launcher it ran under."""
     ov = [o for o in job.overrides if not o.startswith("hydra.sweep.dir=")]
+    ov += [o for o in job.hydra_overrides if not o.startswith("hydra.sweep.dir=")]
     return "python -m spacemarl.run " + " ".join(shlex.quote(o) for o in ov) + \
         f" hydra.sweep.dir={shlex.quote(str(sweep_dir))}"
 

@@ -45,6 +45,9 @@ class Job:
     summary: dict | None = None
     error: str = ""
     config: dict = field(default_factory=dict)
+    # the job's Hydra overrides (``hydra/launcher=submitit_slurm``, ``hydra.launcher.partition=...``):
+    # a rerun command carries them, so that a cell of a cluster sweep is rerun on the cluster
+    hydra_overrides: list[str] = field(default_factory=list)
 
     @property
     def values(self) -> dict[str, str]:
@@ -73,6 +76,7 @@ def _read_job(path: Path) -> Job:
     if cfg_file.exists():
         with open(cfg_file) as f:
             job.config = yaml.safe_load(f) or {}
+    job.hydra_overrides = _hydra_overrides(path / ".hydra" / "hydra.yaml")
     if (path / ERROR_FILE).exists():
         job.status = "failed"
         job.error = (path / ERROR_FILE).read_text().strip()
@@ -87,6 +91,18 @@ def _read_job(path: Path) -> Job:
         job.status = "incomplete"
         job.error = "no summary.json and no error.txt: the job was interrupted, killed, or is still running"
     return job
+
+
+def _hydra_overrides(hydra_yaml: Path) -> list[str]:
+    """``hydra.overrides.hydra`` of a job's hydra.yaml or a sweep's multirun.yaml ([] when absent)."""
+    if not hydra_yaml.exists():
+        return []
+    try:
+        with open(hydra_yaml) as f:
+            doc = yaml.safe_load(f) or {}
+    except (OSError, yaml.YAMLError):
+        return []
+    return [str(o) for o in (((doc.get("hydra") or {}).get("overrides") or {}).get("hydra") or [])]
 
 
 def cell_key(overrides: list[str], ignore: tuple[str, ...] = NON_CELL_KEYS) -> tuple:
@@ -114,11 +130,15 @@ def collect_jobs(sweep_dir: str | Path, ignore: tuple[str, ...] = NON_CELL_KEYS)
     sweep_dir = Path(sweep_dir)
     found = [_read_job(p.parent.parent) for p in sorted(sweep_dir.glob("**/.hydra/overrides.yaml"))
              if p.parent.parent != sweep_dir and "pretrain" not in p.parent.parent.relative_to(sweep_dir).parts]
+    sweep_hydra = _hydra_overrides(sweep_dir / "multirun.yaml")
+    for j in found:
+        if not j.hydra_overrides:  # a cell its launcher lost before it started: the sweep's launcher
+            j.hydra_overrides = list(sweep_hydra)
     by_key = {cell_key(j.overrides, ignore): j for j in found}
     jobs = list(found)
     for overrides in read_manifest(sweep_dir).get("jobs", []):
         if cell_key(overrides, ignore) not in by_key:
-            jobs.append(Job(overrides=list(overrides), status="missing",
+            jobs.append(Job(overrides=list(overrides), status="missing", hydra_overrides=list(sweep_hydra),
                             error="listed by the sweep but never started (interrupted before it ran)"))
             by_key[cell_key(overrides, ignore)] = jobs[-1]
     return jobs

@@ -6,6 +6,8 @@
 #   seeds:     `seeds=3` (default budget.seeds: smoke 1, quick 2, thesis 5) or `seed=0,4,7`
 #   one cell:  name its values, e.g. `env.inclination_deg=28 seed=1 hydra.sweep.dir=<sweep dir>`
 #   parallel:  hydra.launcher.n_jobs=<n> (default: the cores this process may use)
+#   elsewhere: hydra/launcher=submitit_slurm (a Slurm job array), submitit_local or ray (a local Ray or
+#              an existing cluster): conf/hydra/launcher/*.yaml
 defaults:
   - override /hydra/launcher: joblib
 
@@ -15,8 +17,6 @@ logger:
 
 hydra:
   mode: MULTIRUN
-  launcher:
-    n_jobs: ${spacemarl_cores:}
   sweeper:
     params:
       seed: ${spacemarl_seeds:${seeds},${budget.seeds}}
