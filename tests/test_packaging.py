@@ -81,4 +81,4 @@ def test_wheel_and_sdist_install_and_run_outside_the_source_tree(tmp_path):
     assert len(summaries) == 1, run.stdout[-2000:]
     cdm = pathlib.Path(site) / "spacemarl" / "data" / "cdm" / "AlfanoTestCase01.cdm"
     pc = _run([py, "-m", "spacemarl.game.pc", cdm], cwd=work, env=env).stdout
-    assert "AlfanoTestCase01" in pc or "Pc" in pc, pc
+    assert "AlfanoTestCase01.cdm" in pc and "Pc (Foster 2D) : 1.4674" in pc, pc  # Alfano case 1: 0.146749
