@@ -10,6 +10,13 @@ Two backends share one set of parameters (the ``torch_geometric`` ``TransformerC
   ``lin_skip(x)``. The last layer is only evaluated at the node each view is read out at (agent
   i in view i).
 
+The dense backend runs in one of two implementations (``attention``): ``"torch"`` (tensor ops
+over every node of every view, the reference, any device) or ``"fused"`` (CPU): only the nodes
+that the readout reads are computed, as compact rows (node v of view v, its in-neighbours, and
+theirs for earlier layers), and the masked attention over the edges runs in the numba kernels of
+:mod:`spacemarl.models.attention_kernels`. ``"auto"`` picks ``"fused"`` where it can run. Both
+give the same outputs and gradients to float rounding (tests/models/test_graph_encoder.py).
+
 The encoder returns, for each agent i, the embedding of node i in its own view graph g(i).
 """
 from __future__ import annotations
@@ -20,7 +27,11 @@ import torch
 from torch import Tensor, nn
 from torch_geometric.nn import TransformerConv
 
+from spacemarl.models import attention_kernels
+from spacemarl.models.ops import thin_linear
+
 BACKENDS = ("dense", "pyg")
+ATTENTION = ("auto", "torch", "fused")
 
 
 def _masked_softmax(scores: Tensor, mask: Tensor, has_edge: Tensor) -> Tensor:
@@ -45,13 +56,16 @@ class GraphEncoder(nn.Module):
         heads: attention heads per UniMP layer (averaged: ``concat=False``).
         layers: number of UniMP (TransformerConv) layers = message-passing hops.
         backend: ``"dense"`` (fast) or ``"pyg"`` (reference); same parameters, same outputs.
+        attention: the dense backend's implementation, ``"auto"``, ``"torch"`` or ``"fused"`` (module
+            docstring); an attribute, changeable after construction.
     """
 
     def __init__(self, node_features: int = 6, n_types: int = 4, type_embed_dim: int = 3, hidden: int = 16,
-                 heads: int = 3, layers: int = 2, backend: str = "dense"):
+                 heads: int = 3, layers: int = 2, backend: str = "dense", attention: str = "auto"):
         super().__init__()
         if backend not in BACKENDS:
             raise ValueError(f"backend={backend!r}; valid: {', '.join(BACKENDS)}")
+        self.attention = attention
         if layers < 1:
             raise ValueError(f"layers={layers}; need at least 1 message-passing layer")
         self.node_features, self.hidden, self.heads, self.n_layers = node_features, hidden, heads, layers
@@ -76,20 +90,46 @@ class GraphEncoder(nn.Module):
         edge_mask = edge_mask.to(torch.bool)
         if self.backend == "pyg":
             out = self._forward_pyg(node_features, node_type, edge_mask, edge_dist)
+        elif self._use_fused(node_features):
+            out = self._forward_compact(node_features.reshape(-1, n, e, f), node_type.reshape(-1, n, e),
+                                        edge_mask.reshape(-1, n, e), edge_dist.reshape(-1, n, e))
         else:
             out = self._forward_dense(node_features.reshape(-1, n, e, f), node_type.reshape(-1, n, e),
                                       edge_mask.reshape(-1, n, e), edge_dist.reshape(-1, n, e))
         return out.reshape(*lead, n, self.hidden)
 
-    def node_input(self, node_features: Tensor, node_type: Tensor) -> Tensor:
-        """Embedding layer: ReLU(Linear([features, type_embedding])), [..., hidden]."""
+    @property
+    def attention(self) -> str:
+        return self._attention
+
+    @attention.setter
+    def attention(self, value: str) -> None:
+        if value not in ATTENTION:
+            raise ValueError(f"attention={value!r}; valid: {', '.join(ATTENTION)}")
+        if value == "fused" and not attention_kernels.available():
+            raise ValueError("attention='fused' needs numba; use attention='auto' or 'torch'")
+        self._attention = value
+
+    def _use_fused(self, x: Tensor) -> bool:
+        if self.attention == "torch":
+            return False
+        ok = attention_kernels.supports(x)
+        if self.attention == "fused" and not ok:
+            raise ValueError(f"attention='fused' runs on CPU float32/float64 tensors, got {x.device} {x.dtype}")
+        return ok
+
+    def node_input(self, node_features: Tensor, node_type: Tensor, thin: bool = False) -> Tensor:
+        """Embedding layer: ReLU(Linear([features, type_embedding])), [..., hidden].
+
+        ``thin``: the linear's weight gradient as :func:`spacemarl.models.ops.thin_linear` (same numbers)."""
         # Linear([f, emb(type)]) = W_f f + (W_t emb)[type] + b: the type part as a one-hot product
         # (the same numbers as nn.Embedding, with a much cheaper backward than an index scatter).
         n_f = node_features.shape[-1]
         w_type = self.embed.weight[:, n_f:] @ self.type_embed.weight.T  # [hidden, n_types]
         weight = torch.cat([self.embed.weight[:, :n_f], w_type], 1)
         onehot = torch.nn.functional.one_hot(node_type, self.type_embed.num_embeddings).to(node_features.dtype)
-        return torch.relu(torch.nn.functional.linear(torch.cat([node_features, onehot], -1), weight, self.embed.bias))
+        linear = thin_linear if thin else torch.nn.functional.linear
+        return torch.relu(linear(torch.cat([node_features, onehot], -1), weight, self.embed.bias))
 
     # ------------------------------------------------------------------ reference backend
     def _forward_pyg(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor) -> Tensor:
@@ -179,3 +219,60 @@ class GraphEncoder(nn.Module):
         q = torch.nn.functional.linear(xo, q_w, q_b)  # [GV, 1, h*H + h]
         feats = self._attend(q, xf, dist.view(g, v, 1, 1, e), mask.view(g, v, 1, 1, e))  # row i of the graph
         return torch.nn.functional.linear(torch.cat([xo, feats], -1), o_w, o_b).view(g, v, -1)
+
+    # ------------------------------------------------------------------ dense backend, compact rows
+    def _needed(self, edge_mask: Tensor, n: int) -> list[Tensor]:
+        """Per layer input level (0 = embedding layer .. L-1 = readout input), the nodes that level must
+        hold, bool [G, V, E]: the readout of view v reads node v and v's in-neighbours; a level below
+        also holds the in-neighbours of every agent above it (only agents receive messages)."""
+        e = edge_mask.shape[-1]
+        need = edge_mask | torch.eye(n, e, dtype=torch.bool, device=edge_mask.device)  # views v = agents
+        needs = [need]
+        graph = edge_mask.to(torch.float32)
+        for _ in range(self.n_layers - 1):
+            reach = torch.bmm(needs[0][..., :n].to(torch.float32), graph) > 0  # [G, V, E]
+            needs.insert(0, needs[0] | reach)
+        return needs
+
+    def _forward_compact(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor
+                         ) -> Tensor:
+        """[G, V=N, E, F] -> [G, N, hidden], computing only the nodes that are read (module docstring)."""
+        g, v, e, f = node_features.shape
+        dev = node_features.device
+        needs = self._needed(edge_mask, v)
+        dist = edge_dist.to(node_features.dtype)
+        p = needs[0].reshape(-1).nonzero().squeeze(1)  # kept nodes, as flat indices gv * E + j (sorted)
+        x = self.node_input(node_features.reshape(-1, f)[p], node_type.reshape(-1)[p], thin=True)  # [P, H]
+        slot = torch.full((g * v * e,), -1, dtype=torch.long, device=dev)
+        slot[p] = torch.arange(p.shape[0], device=dev)
+        for level, conv in enumerate(self.convs[:-1], start=1):
+            p_next = needs[level].reshape(-1).nonzero().squeeze(1)
+            x = torch.relu(self._compact_update(conv, x, slot, slot[p_next], p_next // e, p_next % e, edge_mask, dist,
+                                                v))
+            slot = torch.full((g * v * e,), -1, dtype=torch.long, device=dev)
+            slot[p_next] = torch.arange(p_next.shape[0], device=dev)
+        gv = torch.arange(g * v, device=dev)
+        own = gv % v
+        out = self._compact_update(self.convs[-1], x, slot, slot[gv * e + own], gv, own, edge_mask, dist, v)
+        return torch.relu(out).view(g, v, -1)
+
+    def _compact_update(self, conv: TransformerConv, x: Tensor, slot: Tensor, rows: Tensor, row_gv: Tensor,
+                        row_j: Tensor, edge_mask: Tensor, dist: Tensor, views: int) -> Tensor:
+        """TransformerConv update of the nodes ``row_j`` of views ``row_gv`` (held in rows ``rows`` of x [P, H]);
+        agents attend over their in-neighbours, other nodes keep their root term. Returns [len(rows), C]."""
+        q_w, q_b, o_w, _ = self._fused_weights(conv)
+        h, hid = self.heads, x.shape[-1]
+        x_rows = x[rows]
+        out = conv.lin_skip(x_rows)  # root term (o_w[:, :H], o_b)
+        agent = (row_j < views).nonzero().squeeze(1)
+        all_agents = agent.shape[0] == rows.shape[0]
+        if agent.shape[0] == 0:
+            return out
+        xq = x_rows if all_agents else x_rows[agent]
+        qk = torch.nn.functional.linear(xq, q_w[:h * hid], q_b[:h * hid]).view(-1, h, hid)
+        qe = torch.nn.functional.linear(xq, q_w[h * hid:], q_b[h * hid:])
+        feats = attention_kernels.masked_attention(qk, qe, x, slot.view(-1, edge_mask.shape[-1]),
+                                                   row_gv if all_agents else row_gv[agent],
+                                                   row_j if all_agents else row_j[agent], edge_mask, dist, views)
+        att = torch.nn.functional.linear(feats, o_w[:, hid:])
+        return out + att if all_agents else out.index_add(0, agent, att)
