@@ -1,12 +1,19 @@
-"""End-to-end training throughput (collection + PPO updates), env steps per second.
+"""End-to-end training throughput (collection + PPO updates), env steps per second, old vs new path.
 
-Runs a few iterations of spacemarl (graph) and rmappo (MLP, global observations) at N = 3 and
-N = 10 with the budget's defaults, and prints frames/s and the split between collection and
-updates. Usage: python benchmarks/train_throughput.py [--iterations 3] [--epochs 10]
+For spacemarl (graph) and rmappo (MLP, global observations) at N = 3 and N = 10 (M = 3 obstacles),
+builds two learners that differ only in ``algorithm.fast_update`` (old: the reference update and
+networks, new: the fast paths) and times them side by side in one process: after one warm-up
+iteration each, the iterations alternate old, new, old, new, ... so both see the same machine
+load. Prints env steps/s end to end and split into collection and update, and the speed-up.
+``--rss`` also runs each path alone in a fresh process and prints its peak resident memory.
+
+Usage: python benchmarks/train_throughput.py [--iterations 3] [--epochs 10] [--num-envs 128]
+       [--agents 3 10] [--algorithms spacemarl rmappo] [--path both|old|new] [--threads 0] [--rss]
 """
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import resource
 import tempfile
 import time
@@ -20,44 +27,98 @@ from spacemarl.training.experiment import Experiment
 from spacemarl.training.rollout import collect
 from spacemarl.utils.allocator import tune_allocator
 
+PATHS = {"old": False, "new": True}
 
-def measure(algorithm: str, n_agents: int, iterations: int, epochs: int, num_envs: int) -> tuple[float, float, float]:
+
+def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, seed: int = 0) -> Experiment:
+    """The benchmark's training setup (SPEC 5 hyperparameters, budget defaults) on one path."""
     model, info = ("graph", "graph") if algorithm == "spacemarl" else ("mlp", "global")
-    cfg = validate(RunConfig(env=EnvConfig(n_agents=n_agents, info_mode=info),
-                             algorithm=MAPPOConfig(name=algorithm, ppo_epochs=epochs),
-                             model=ModelConfig(name=model), budget=BudgetConfig(num_envs=num_envs),
+    cfg = validate(RunConfig(env=EnvConfig(n_agents=n_agents, n_obstacles=3, info_mode=info),
+                             algorithm=MAPPOConfig(name=algorithm, ppo_epochs=epochs, fast_update=fast),
+                             model=ModelConfig(name=model), budget=BudgetConfig(num_envs=num_envs), seed=seed,
                              logger=LoggerConfig(backends=[], progress_bar=False), run_dir=tempfile.mkdtemp()))
-    ex = Experiment(cfg)
+    return Experiment(cfg)
+
+
+def iteration(ex: Experiment) -> tuple[float, float]:
+    """One training iteration (collect, update); returns (collect seconds, update seconds)."""
     algo = ex.algorithm
-    t_collect = t_update = 0.0
-    for k in range(iterations + 1):
-        t0 = time.perf_counter()
-        data = collect(ex.env, algo.collection_policy(), ex.episodes_per_iter, algo.stored_keys)
-        t1 = time.perf_counter()
-        algo.update(data)
-        t2 = time.perf_counter()
-        if k > 0:  # the first iteration warms up
-            t_collect += t1 - t0
-            t_update += t2 - t1
-    frames = iterations * ex.frames_per_iter
-    return frames / (t_collect + t_update), frames / t_collect, frames / t_update
+    t0 = time.perf_counter()
+    data = collect(ex.env, algo.collection_policy(), ex.episodes_per_iter, algo.stored_keys)
+    t1 = time.perf_counter()
+    algo.update(data)
+    return t1 - t0, time.perf_counter() - t1
+
+
+def measure(algorithm: str, n_agents: int, iterations: int, epochs: int, num_envs: int,
+            paths: list[str]) -> dict[str, tuple[float, float, float]]:
+    """Per path: (end-to-end, collect, update) env steps/s over ``iterations`` alternating iterations."""
+    exs = {p: experiment(algorithm, n_agents, epochs, num_envs, PATHS[p]) for p in paths}
+    for ex in exs.values():  # warm-up: kernels compile, allocator settles
+        iteration(ex)
+    spent = {p: [0.0, 0.0] for p in paths}
+    for _ in range(iterations):
+        for p, ex in exs.items():
+            c, u = iteration(ex)
+            spent[p][0] += c
+            spent[p][1] += u
+    out = {}
+    for p, (c, u) in spent.items():
+        frames = iterations * exs[p].frames_per_iter
+        out[p] = (frames / (c + u), frames / c, frames / u)
+    return out
+
+
+def _peak_rss_child(args: tuple, queue) -> None:
+    tune_allocator()
+    algorithm, n_agents, epochs, num_envs, fast, threads = args
+    if threads:
+        torch.set_num_threads(threads)
+    iteration(experiment(algorithm, n_agents, epochs, num_envs, fast))
+    queue.put(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+
+
+def peak_rss_mb(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, threads: int) -> float:
+    """Peak resident memory (MB) of one training iteration on one path, in a fresh process."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_peak_rss_child, args=((algorithm, n_agents, epochs, num_envs, fast, threads), queue))
+    proc.start()
+    rss = queue.get()
+    proc.join()
+    return rss
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--iterations", type=int, default=3, help="timed iterations per path (after one warm-up)")
     ap.add_argument("--epochs", type=int, default=10)
-    ap.add_argument("--num-envs", type=int, default=64)
+    ap.add_argument("--num-envs", type=int, default=128, help="parallel worlds (budget=thesis: 128)")
+    ap.add_argument("--agents", type=int, nargs="+", default=[3, 10])
+    ap.add_argument("--algorithms", nargs="+", default=["spacemarl", "rmappo"], choices=["spacemarl", "rmappo"])
+    ap.add_argument("--path", default="both", choices=["both", "old", "new"])
+    ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
+    ap.add_argument("--rss", action="store_true", help="also the peak memory of each path alone")
     args = ap.parse_args()
     tune_allocator()
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, worlds {args.num_envs}, "
-          f"PPO epochs {args.epochs}, rollout 2 episodes/iteration")
-    print(f"{'algorithm':<11}{'N':>3}{'end-to-end steps/s':>20}{'collect steps/s':>17}{'update steps/s':>16}")
-    for algorithm in ("spacemarl", "rmappo"):
-        for n in (3, 10):
-            e2e, col, upd = measure(algorithm, n, args.iterations, args.epochs, args.num_envs)
-            print(f"{algorithm:<11}{n:>3}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}", flush=True)
-    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    paths = ["old", "new"] if args.path == "both" else [args.path]
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, worlds {args.num_envs}, PPO epochs "
+          f"{args.epochs}, rollout 2 episodes/iteration, {args.iterations} timed iterations per path (alternating)")
+    head = f"{'algorithm':<11}{'N':>3}{'path':>6}{'end-to-end steps/s':>20}{'collect steps/s':>17}{'update steps/s':>16}"
+    print(head + ("    speed-up" if len(paths) == 2 else "") + ("   peak RSS MB" if args.rss else ""), flush=True)
+    for algorithm in args.algorithms:
+        for n in args.agents:
+            res = measure(algorithm, n, args.iterations, args.epochs, args.num_envs, paths)
+            for p in paths:
+                e2e, col, upd = res[p]
+                line = f"{algorithm:<11}{n:>3}{p:>6}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}"
+                if len(paths) == 2:
+                    line += f"{e2e / res['old'][0]:>11.2f}x" if p == "new" else " " * 12
+                if args.rss:
+                    line += f"{peak_rss_mb(algorithm, n, args.epochs, args.num_envs, PATHS[p], args.threads):>14.0f}"
+                print(line, flush=True)
 
 
 if __name__ == "__main__":

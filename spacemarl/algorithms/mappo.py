@@ -4,6 +4,11 @@ One update, top to bottom: critic values over the episodes -> masked GAE per gro
 normalisation -> ``ppo_epochs`` passes over chunks of ``chunk_length`` steps (recurrent state
 from the rollout at each chunk start), each a clipped-surrogate + entropy + clipped Huber value
 loss over live entries only. The model comes from the ``model`` group (SPEC 5).
+
+``fast_update`` (default) runs the same update on the fast paths: the critic pass over whole
+episodes at once, no minibatch gather when there is one minibatch (the loss is a mean, the order
+of its terms does not matter), and the networks' fast paths (:func:`spacemarl.models.set_fast_paths`).
+Losses and gradients equal the reference path's (``fast_update=false``) to float rounding.
 """
 from __future__ import annotations
 
@@ -17,7 +22,7 @@ from torch import nn
 from spacemarl.algorithms import register_algorithm
 from spacemarl.algorithms.base import Algorithm, AlgorithmConfig
 from spacemarl.errors import ConfigError, check_range
-from spacemarl.models import build_actor_critic
+from spacemarl.models import build_actor_critic, set_fast_paths
 from spacemarl.training.checkpoint import load_weights
 from spacemarl.training.policy import ActorPolicy, n_actions_of
 from spacemarl.training.ppo_update import (TrainingError, masked_gae, masked_mean, masked_normalize, policy_loss,
@@ -54,6 +59,8 @@ class MAPPOConfig(AlgorithmConfig):
     # with per_element_update=True, what our measured runs use); false: beta per update (MAPPO's default).
     value_norm_per_element: bool = True
     normalize_advantage: bool = True
+    # The same update on the fast paths (module docstring); false: the reference implementation.
+    fast_update: bool = True
 
 
 def obs_keys_for(model_name: str) -> list[str]:
@@ -84,6 +91,8 @@ class MAPPO(Algorithm):
             n = env.observation_spec[g, "observation"].shape[-2]
             self.obs_dims[g] = obs_dim
             actor, critic = build_actor_critic(cfg.model, obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n)
+            set_fast_paths(actor, a.fast_update)
+            set_fast_paths(critic, a.fast_update)
             self.actors[g], self.critics[g] = actor.to(device), critic.to(device)
             self.normalizers[g] = (ValueNormalizer(per_element=a.value_norm_per_element) if a.value_normalization
                                    else IdentityNormalizer()).to(device)
@@ -136,15 +145,16 @@ class MAPPO(Algorithm):
         chunks = data.reshape(b, t // c, c).reshape(b * (t // c), c)  # [chunks, c]
         chunk_h = {g: h.reshape(b * (t // c), *h.shape[2:]) for g, h in critic_h.items()}
         actor_params, critic_params = list(self.actors.parameters()), list(self.critics.parameters())
+        whole = a.fast_update and a.num_minibatches == 1  # one minibatch of every chunk: no gather needed
         stats: dict[str, float] = {}
         count = 0
         for _ in range(a.ppo_epochs):
             perm = torch.randperm(chunks.shape[0], generator=self.minibatch_gen).to(data.device)
             for idx in perm.chunk(a.num_minibatches):
-                mb = chunks[idx]
+                mb = chunks if whole else chunks[idx]
                 total, parts = 0.0, {}
                 for g in self.groups:
-                    loss_g = self._group_loss(mb, g, chunk_h[g][idx])
+                    loss_g = self._group_loss(mb, g, chunk_h[g] if whole else chunk_h[g][idx])
                     total = total + loss_g["total"]
                     for k, v in loss_g.items():
                         parts[k] = parts.get(k, 0.0) + v.detach()
@@ -171,13 +181,19 @@ class MAPPO(Algorithm):
         n = gd.get("action").shape[-1]
         c = a.chunk_length if self.cfg.model.recurrent else t
         h = critic.initial_state(b, n)
-        values, h_starts = [], []
-        for s in range(0, t, c):
-            part = gd[:, s:s + c]
-            h_starts.append(h)
-            v, h = critic.sequence(part.select(*self.obs_keys, *MASK_KEYS), h, data.get("is_init")[:, s:s + c])
-            values.append(v.squeeze(-1))
-        values_norm = torch.cat(values, 1)  # [B, T, N]
+        if a.fast_update:  # all steps in one pass; the chunk-start states are states after steps c-1, 2c-1, ...
+            v, _, states = critic.sequence_states(gd.select(*self.obs_keys, *MASK_KEYS), h, data.get("is_init"))
+            values_norm = v.squeeze(-1).contiguous()
+            h_starts = torch.cat([h.unsqueeze(1), states[:, c - 1:t - 1:c]], 1)  # [B, T/c, N, H]
+        else:
+            values, starts = [], []
+            for s in range(0, t, c):
+                part = gd[:, s:s + c]
+                starts.append(h)
+                v, h = critic.sequence(part.select(*self.obs_keys, *MASK_KEYS), h, data.get("is_init")[:, s:s + c])
+                values.append(v.squeeze(-1))
+            values_norm = torch.cat(values, 1)  # [B, T, N]
+            h_starts = torch.stack(starts, 1)
         live = gd.get("valid") & gd.get("active")
         adv, ret = masked_gae(gd.get("reward").squeeze(-1), norm.denormalize(values_norm), data.get("done"), live,
                               a.gamma, a.gae_lambda)
@@ -187,7 +203,7 @@ class MAPPO(Algorithm):
         gd.set("advantage", adv)
         gd.set("value_target", norm.normalize(ret))
         gd.set("value_old", values_norm)
-        return torch.stack(h_starts, 1)  # [B, T/c, N, H]
+        return h_starts  # [B, T/c, N, H]
 
     def _group_loss(self, mb: TensorDict, g: str, critic_h0: torch.Tensor) -> dict[str, torch.Tensor]:
         a = self.a

@@ -29,7 +29,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from spacemarl.models.actor_critic import (AgentNet, GraphActor, GraphCritic, MLPActor, MLPCritic,
-                                           RecurrentMLP)
+                                           RecurrentMLP, set_fast_paths)
 from spacemarl.models.graph_encoder import GraphEncoder
 
 MODEL_NAMES = ("graph", "mlp")
@@ -72,4 +72,4 @@ def build_actor_critic(model_cfg: Any, obs_dim: int, n_actions: int = 5,
 
 
 __all__ = ["GraphEncoder", "RecurrentMLP", "AgentNet", "GraphActor", "GraphCritic", "MLPActor", "MLPCritic",
-           "build_actor_critic", "build_encoder", "MODEL_NAMES"]
+           "build_actor_critic", "build_encoder", "set_fast_paths", "MODEL_NAMES"]

@@ -13,6 +13,12 @@ step) and ``valid`` (the agent's entry exists) [*, N] bool, both all-true when a
 ``is_init`` marks the steps at which an episode starts: the recurrent state is reset to zero
 before such a step is processed. The recurrent state advances only at an agent's active steps;
 an agent that is not valid, or not active, sends no message and leaves every pooled input.
+
+Fast paths (on by default, each equal to its reference to float rounding; :func:`set_fast_paths`
+switches them all): ``RecurrentMLP.fused_sequence`` runs the GRU over a sequence as one autograd
+node (:mod:`spacemarl.models.gru`) instead of a loop of cell steps; ``AgentNet.dedupe`` runs the core
+of a critic whose input is the same for every agent (``agent_invariant``) once per world instead of
+once per agent, where every agent is live and the agents' states agree.
 """
 from __future__ import annotations
 
@@ -25,6 +31,7 @@ from tensordict import TensorDictBase
 from torch import Tensor, nn
 
 from spacemarl.models.graph_encoder import GraphEncoder
+from spacemarl.models.gru import gru_sequence
 
 AgentsLike = Union[TensorDictBase, Mapping[str, Tensor]]
 
@@ -57,6 +64,7 @@ class RecurrentMLP(nn.Module):
             nn.init.zeros_(self.gru.bias_ih)
             nn.init.zeros_(self.gru.bias_hh)
         self.head = _init_linear(nn.Linear(hidden, out_dim), head_gain)
+        self.fused_sequence = True
 
     @property
     def state_size(self) -> int:
@@ -85,9 +93,18 @@ class RecurrentMLP(nn.Module):
 
         Equals ``forward_step`` applied for t = 0..T-1; the MLP runs once on all steps, the GRU loops over T.
         """
+        out, states = self.forward_sequence_states(x, h0, is_init, active)
+        return out, h0 if states is None else states[:, -1]
+
+    def forward_sequence_states(self, x: Tensor, h0: Tensor, is_init: Tensor, active: Tensor | None = None
+                                ) -> tuple[Tensor, Tensor | None]:
+        """As :meth:`forward_sequence`, returning the state after every step [M, T, hidden] (None without a GRU)."""
         feat = self.mlp(x)
         if self.gru is None:
-            return self.head(feat), h0
+            return self.head(feat), None
+        if self.fused_sequence:
+            states = gru_sequence(self.gru, feat, h0, is_init, active)
+            return self.head(states), states
         h, zero, outs = h0, torch.zeros_like(h0), []
         for t in range(x.shape[1]):
             h_in = torch.where(is_init[:, t].unsqueeze(-1), zero, h)
@@ -95,18 +112,24 @@ class RecurrentMLP(nn.Module):
             if active is not None:
                 h = torch.where(active[:, t].unsqueeze(-1), h, h_in)
             outs.append(h)
-        return self.head(torch.stack(outs, 1)), h
+        states = torch.stack(outs, 1)
+        return self.head(states), states
 
 
 class AgentNet(nn.Module):
     """Base of every actor and critic: per-agent input features -> shared :class:`RecurrentMLP`.
 
-    Subclasses implement :meth:`features` (``agents`` [*, N] -> [*, N, in_dim]).
+    Subclasses implement :meth:`features` (``agents`` [*, N] -> [*, N, in_dim]). ``agent_invariant``:
+    the features are the same for every agent (centralised critics), so with every agent live and
+    equal states the core's outputs are too (:meth:`sequence` then runs it once, ``dedupe``).
     """
+
+    agent_invariant = False
 
     def __init__(self, in_dim: int, out_dim: int, hidden: int, recurrent: bool, head_gain: float):
         super().__init__()
         self.core = RecurrentMLP(in_dim, out_dim, hidden, recurrent, head_gain)
+        self.dedupe = True
 
     @property
     def state_size(self) -> int:
@@ -150,17 +173,47 @@ class AgentNet(nn.Module):
     def sequence(self, agents: AgentsLike, h0: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
         """T steps. agents [*, T, N], h0 [*, N, S] (state before step 0), is_init [*, T], [*, T, 1] or [*, T, N].
         Returns (out [*, T, N, out_dim], h_last [*, N, S])."""
+        out, h_last, _ = self._sequence(agents, h0, is_init, False)
+        return out, h_last
+
+    def sequence_states(self, agents: AgentsLike, h0: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """As :meth:`sequence`, also returning the state after every step [*, T, N, S]."""
+        return self._sequence(agents, h0, is_init, True)
+
+    def _sequence(self, agents: AgentsLike, h0: Tensor, is_init: Tensor, want_states: bool
+                  ) -> tuple[Tensor, Tensor, Tensor | None]:
         x = self.features(agents)  # [*, T, N, in]
         *lead, t, n, d = x.shape
         init = self._agent_mask(is_init, x.shape[:-1])
+        active = agent_masks(agents)
+        h0_in = h0
+        if self._can_dedupe(init, active, h0):
+            x, init, active, h0 = x[..., :1, :], init[..., :1], None, h0[..., :1, :]  # one agent stands for all
+        m = x.shape[-2]
         xs = x.movedim(-2, -3).reshape(-1, t, d)  # [(*, N), T, in]
         init = init.movedim(-1, -2).reshape(-1, t)
-        active = agent_masks(agents)
         if active is not None:
             active = active.movedim(-1, -2).reshape(-1, t)
-        out, h_last = self.core.forward_sequence(xs, h0.reshape(-1, h0.shape[-1]), init, active)
-        out = out.view(*lead, n, t, -1).movedim(-3, -2)  # [*, T, N, out]
-        return out, h_last.view(*lead, n, -1)
+        h0f = h0.reshape(-1, h0.shape[-1])
+        out, states = self.core.forward_sequence_states(xs, h0f, init, active)
+        out = out.reshape(*lead, m, t, -1).movedim(-3, -2)  # [*, T, N, out]
+        if states is None:  # no recurrence: the state passes through
+            h_last = h0_in
+            states = h0_in.unsqueeze(-3).expand(*lead, t, n, -1) if want_states else None
+            return (out.expand(*lead, t, n, -1) if m != n else out), h_last, states
+        states = states.reshape(*lead, m, t, -1).movedim(-3, -2)  # [*, T, N, S]
+        h_last = states[..., -1, :, :]
+        if m != n:
+            out, states, h_last = out.expand(*lead, t, n, -1), states.expand(*lead, t, n, -1), h_last.expand(*lead, n, -1)
+        return out, h_last, states if want_states else None
+
+    def _can_dedupe(self, init: Tensor, active: Tensor | None, h0: Tensor) -> bool:
+        """Every agent's core sees the same inputs: invariant features, all live, equal resets and states."""
+        if not (self.agent_invariant and self.dedupe) or init.shape[-1] < 2:
+            return False
+        if active is not None and not bool(active.all()):
+            return False
+        return bool((init == init[..., :1]).all()) and bool((h0 == h0[..., :1, :]).all())
 
     def forward(self, agents: AgentsLike, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
         """Alias of :meth:`step`."""
@@ -228,6 +281,8 @@ class GraphCritic(AgentNet):
     (fixes the input size to ``n_agents``).
     """
 
+    agent_invariant = True
+
     def __init__(self, encoder: GraphEncoder, hidden: int = 64, recurrent: bool = True, global_state: bool = False,
                  obs_dim: int = 6, n_agents: int | None = None):
         if global_state and n_agents is None:
@@ -259,6 +314,8 @@ class MLPActor(AgentNet):
 class MLPCritic(AgentNet):
     """RMAPPO centralised critic: all agents' observations concatenated, broadcast to every agent."""
 
+    agent_invariant = True
+
     def __init__(self, obs_dim: int, n_agents: int, hidden: int = 64, recurrent: bool = True):
         super().__init__(obs_dim * n_agents, 1, hidden, recurrent, head_gain=1.0)
         self.n_agents = n_agents
@@ -269,3 +326,15 @@ class MLPCritic(AgentNet):
             raise ValueError(f"MLPCritic was built for n_agents={self.n_agents}, got {obs.shape[-2]} agents")
         obs = _zero_dead(obs, agent_masks(agents))
         return obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1)
+
+
+def set_fast_paths(module: nn.Module, enabled: bool) -> None:
+    """Switch the fast paths of every network in ``module`` on (the default) or off (the reference paths):
+    the graph encoders' fused attention, the fused GRU sequence and the critics' per-world core."""
+    for m in module.modules():
+        if isinstance(m, GraphEncoder):
+            m.attention = "auto" if enabled else "torch"
+        elif isinstance(m, RecurrentMLP):
+            m.fused_sequence = enabled
+        elif isinstance(m, AgentNet):
+            m.dedupe = enabled
