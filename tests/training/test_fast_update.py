@@ -1,0 +1,95 @@
+"""algorithm.fast_update: the first update's losses and gradients equal the reference path's (float32 rounding)."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from spacemarl.algorithms.mappo import MAPPOConfig
+from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
+from spacemarl.envs import EnvConfig
+from spacemarl.training.experiment import Experiment
+from spacemarl.training.rollout import collect
+from tests.training.test_groups_and_masks import _insert_agent
+from tests.training.toy_groups import ToyGroupsConfig
+
+
+def _experiment(tmp_path, fast: bool, env, model: str, chunk: int = 10) -> Experiment:
+    b = replace(BUDGETS["smoke"], num_envs=6)
+    cfg = validate(RunConfig(env=env, algorithm=MAPPOConfig(name="mappo", ppo_epochs=2, chunk_length=chunk,
+                                                            fast_update=fast),
+                             model=ModelConfig(name=model), budget=b, seed=3, run_dir=str(tmp_path / str(fast)),
+                             logger=LoggerConfig(backends=[], progress_bar=False)))
+    return Experiment(cfg)
+
+
+def _first_update(ex: Experiment, data: TensorDict) -> tuple[dict, list[torch.Tensor], dict]:
+    """One full update; returns the first minibatch's losses per group, the gradients the optimiser's first
+    step sees, and the update's statistics."""
+    algo = ex.algorithm
+    losses, grads = {}, []
+    group_loss, step = algo._group_loss, algo.optimizer.step
+
+    def spy_loss(mb, g, h0):
+        out = group_loss(mb, g, h0)
+        losses.setdefault(g, {k: v.detach().clone() for k, v in out.items()})
+        return out
+
+    def spy_step(*args, **kw):
+        if not grads:
+            grads.extend(torch.zeros_like(p) if p.grad is None else p.grad.clone()
+                         for p in [*algo.actors.parameters(), *algo.critics.parameters()])
+        return step(*args, **kw)
+
+    algo._group_loss, algo.optimizer.step = spy_loss, spy_step
+    stats = algo.update(data.clone())
+    return losses, grads, stats
+
+
+def _compare(tmp_path, env, model: str, edit=None, chunk: int = 10) -> None:
+    old, new = _experiment(tmp_path, False, env, model, chunk), _experiment(tmp_path, True, env, model, chunk)
+    for p, q in zip(old.algorithm.actors.parameters(), new.algorithm.actors.parameters()):
+        assert torch.equal(p, q)  # the same seed builds the same networks
+    data = collect(old.env, old.algorithm.collection_policy(), 2, old.algorithm.stored_keys)
+    if edit is not None:
+        data = edit(data)
+    (l_old, g_old, s_old), (l_new, g_new, s_new) = _first_update(old, data), _first_update(new, data)
+    assert l_old.keys() == l_new.keys()
+    for g in l_old:
+        for k in l_old[g]:
+            torch.testing.assert_close(l_new[g][k], l_old[g][k], rtol=1e-5, atol=1e-6, msg=f"{g} {k}")
+    assert len(g_old) == len(g_new) > 0
+    for a, b in zip(g_new, g_old):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * max(1.0, float(b.abs().max())))
+    assert any(float(b.abs().max()) > 0 for b in g_old)
+    for k in s_old:  # the rest of the update (2 epochs) stays together as well
+        assert s_new[k] == pytest.approx(s_old[k], rel=1e-3, abs=1e-6), k
+
+
+def _inactive(data: TensorDict) -> TensorDict:
+    """Random inactive steps (every agent acts at an episode's first step): GRU holds, no critic dedupe."""
+    a = data.get("agents")
+    inactive = torch.rand(a.batch_size, generator=torch.Generator().manual_seed(5)) < 0.3
+    inactive[:, 0] = inactive[:, 25] = False
+    a.set("active", ~inactive)
+    return data
+
+
+@pytest.mark.parametrize("model,info_mode", [("graph", "graph"), ("mlp", "global"), ("mlp", "local")])
+def test_fast_update_equals_reference_update(tmp_path, model, info_mode):
+    _compare(tmp_path, EnvConfig(info_mode=info_mode, n_agents=3, n_obstacles=2), model)
+
+
+def test_fast_update_equals_reference_with_inactive_steps(tmp_path):
+    _compare(tmp_path, EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph", edit=_inactive)
+
+
+def test_fast_update_equals_reference_with_an_invalid_agent(tmp_path):
+    _compare(tmp_path, EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph",
+             edit=lambda d: _insert_agent(d, torch.Generator().manual_seed(3)))
+
+
+def test_fast_update_equals_reference_for_two_groups(tmp_path):
+    _compare(tmp_path, ToyGroupsConfig(), "mlp", chunk=5)
