@@ -6,9 +6,12 @@ networks, new: the fast paths) and times them side by side in one process: after
 iteration each, the iterations alternate old, new, old, new, ... so both see the same machine
 load. Prints env steps/s end to end and split into collection and update, and the speed-up.
 ``--rss`` also runs each path alone in a fresh process and prints its peak resident memory.
+``--collectors direct process`` adds a table of the new path collected by each ``collector.backend``
+(``process`` / ``ray`` with ``--workers`` TorchRL worker envs of num_envs / workers worlds each).
 
 Usage: python benchmarks/train_throughput.py [--iterations 3] [--epochs 10] [--num-envs 128]
        [--agents 3 10] [--algorithms spacemarl rmappo] [--path both|old|new] [--threads 0] [--rss]
+       [--collectors direct process ray] [--workers 2]
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ import time
 import torch
 
 from spacemarl.algorithms.mappo import MAPPOConfig
-from spacemarl.config import BudgetConfig, LoggerConfig, ModelConfig, RunConfig, validate
+from spacemarl.config import BudgetConfig, CollectorConfig, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import EnvConfig
 from spacemarl.training.experiment import Experiment
 from spacemarl.training.rollout import collect
@@ -30,21 +33,32 @@ from spacemarl.utils.allocator import tune_allocator
 PATHS = {"old": False, "new": True}
 
 
-def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, seed: int = 0) -> Experiment:
+def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, seed: int = 0,
+               collector: str = "direct", workers: int = 1) -> Experiment:
     """The benchmark's training setup (SPEC 5 hyperparameters, budget defaults) on one path."""
     model, info = ("graph", "graph") if algorithm == "spacemarl" else ("mlp", "global")
     cfg = validate(RunConfig(env=EnvConfig(n_agents=n_agents, n_obstacles=3, info_mode=info),
                              algorithm=MAPPOConfig(name=algorithm, ppo_epochs=epochs, fast_update=fast),
                              model=ModelConfig(name=model), budget=BudgetConfig(num_envs=num_envs), seed=seed,
-                             logger=LoggerConfig(backends=[], progress_bar=False), run_dir=tempfile.mkdtemp()))
-    return Experiment(cfg)
+                             logger=LoggerConfig(backends=[], progress_bar=False), run_dir=tempfile.mkdtemp(),
+                             collector=CollectorConfig(backend=collector, workers=workers)))
+    ex = Experiment(cfg)
+    if collector != "direct":
+        from spacemarl.training.collector import make_collector
+        ex.collector = make_collector(cfg, ex.env, ex.algorithm.collection_policy(), ex.episodes_per_iter,
+                                      ex.algorithm.stored_keys)
+    return ex
 
 
 def iteration(ex: Experiment) -> tuple[float, float]:
     """One training iteration (collect, update); returns (collect seconds, update seconds)."""
     algo = ex.algorithm
     t0 = time.perf_counter()
-    data = collect(ex.env, algo.collection_policy(), ex.episodes_per_iter, algo.stored_keys)
+    if ex.collector is not None:
+        algo.collection_policy()
+        data = ex.collector.collect()
+    else:
+        data = collect(ex.env, algo.collection_policy(), ex.episodes_per_iter, algo.stored_keys)
     t1 = time.perf_counter()
     algo.update(data)
     return t1 - t0, time.perf_counter() - t1
@@ -67,6 +81,28 @@ def measure(algorithm: str, n_agents: int, iterations: int, epochs: int, num_env
         frames = iterations * exs[p].frames_per_iter
         out[p] = (frames / (c + u), frames / c, frames / u)
     return out
+
+
+def measure_collectors(algorithm: str, n_agents: int, iterations: int, epochs: int, num_envs: int,
+                       collectors: list[str], workers: int) -> dict[str, tuple[float, float, float]]:
+    """New path, per collector.backend: (end-to-end, collect, update) env steps/s, iterations alternating."""
+    exs = {c: experiment(algorithm, n_agents, epochs, num_envs, True, collector=c,
+                         workers=1 if c == "direct" else workers) for c in collectors}
+    try:
+        for ex in exs.values():
+            iteration(ex)
+        spent = {c: [0.0, 0.0] for c in collectors}
+        for _ in range(iterations):
+            for c, ex in exs.items():
+                col, upd = iteration(ex)
+                spent[c][0] += col
+                spent[c][1] += upd
+    finally:
+        for ex in exs.values():
+            if ex.collector is not None:
+                ex.collector.shutdown()
+    return {c: (iterations * exs[c].frames_per_iter / (col + upd), iterations * exs[c].frames_per_iter / col,
+                iterations * exs[c].frames_per_iter / upd) for c, (col, upd) in spent.items()}
 
 
 def _peak_rss_child(args: tuple, queue) -> None:
@@ -99,6 +135,9 @@ def main() -> None:
     ap.add_argument("--path", default="both", choices=["both", "old", "new"])
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     ap.add_argument("--rss", action="store_true", help="also the peak memory of each path alone")
+    ap.add_argument("--collectors", nargs="+", default=[], choices=["direct", "process", "ray"],
+                    help="also a table of the new path per collector.backend (e.g. direct process)")
+    ap.add_argument("--workers", type=int, default=2, help="collector.workers of the process / ray rows")
     args = ap.parse_args()
     tune_allocator()
     if args.threads:
@@ -119,6 +158,17 @@ def main() -> None:
                 if args.rss:
                     line += f"{peak_rss_mb(algorithm, n, args.epochs, args.num_envs, PATHS[p], args.threads):>14.0f}"
                 print(line, flush=True)
+    if args.collectors:
+        print(f"\nnew path by collector.backend ({args.workers} workers for process / ray)")
+        print(f"{'algorithm':<11}{'N':>3}{'collector':>12}{'end-to-end steps/s':>20}{'collect steps/s':>17}"
+              f"{'update steps/s':>16}", flush=True)
+        for algorithm in args.algorithms:
+            for n in args.agents:
+                res = measure_collectors(algorithm, n, args.iterations, args.epochs, args.num_envs, args.collectors,
+                                         args.workers)
+                for c, (e2e, col, upd) in res.items():
+                    label = c if c == "direct" else f"{c} x{args.workers}"
+                    print(f"{algorithm:<11}{n:>3}{label:>12}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}", flush=True)
 
 
 if __name__ == "__main__":

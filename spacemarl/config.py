@@ -56,6 +56,15 @@ class LoggerConfig:
 
 
 @dataclass
+class CollectorConfig:
+    """Where training data are collected (spacemarl.training.collector)."""
+
+    backend: str = "direct"  # direct: one batched env here; process | ray: TorchRL collectors over `workers` envs
+    workers: int = 1  # process | ray: envs of budget.num_envs / workers worlds each
+    ray_address: str = ""  # ray: "" starts a local Ray (127.0.0.1); else the cluster to join
+
+
+@dataclass
 class RunConfig:
     # env: the config dataclass of an env family (EnvConfig: satellite); algorithm: the config
     # dataclass of a registered algorithm (spacemarl.algorithms); both chosen by their group.
@@ -64,6 +73,7 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
     experiment: str = "default"
     entry: str = "train"  # train | evaluate | game.<table>
     seed: int = 0
@@ -104,6 +114,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     check_range("budget.eval_episodes", cfg.budget.eval_episodes, 1)
     check_range("budget.eval_every", cfg.budget.eval_every, 1)
     cls.validate(cfg)
+    from spacemarl.training.collector import validate_collector
+    validate_collector(cfg, cls.trains)
     check_range("seeds", cfg.seeds, 0)
     for m in cfg.eval_n_agents:
         check_range("eval_n_agents[]", m, 1)

@@ -16,6 +16,7 @@ from tqdm import tqdm
 from spacemarl.algorithms import algorithm_entry
 from spacemarl.envs import build_env
 from spacemarl.training.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from spacemarl.training.collector import make_collector
 from spacemarl.training.evaluation import evaluate
 from spacemarl.training.loggers import make_logger
 from spacemarl.training.rollout import collect
@@ -42,6 +43,7 @@ class Experiment:
             self.episodes_per_iter, self.frames_per_iter, self.iterations = 0, 0, 0
         self.iteration, self.frames, self.elapsed = 0, 0, 0.0
         self.last_eval: dict = {}
+        self.collector = None  # collector.backend=process|ray: made when the run starts
         if cfg.init_from:
             ck = load_checkpoint(cfg.init_from)
             self.algorithm.init_from(ck["algorithm"], cfg.init_from)
@@ -78,6 +80,8 @@ class Experiment:
         bar = tqdm(total=self.iterations * self.frames_per_iter, initial=self.frames, unit="frame",
                    disable=not cfg.logger.progress_bar, dynamic_ncols=True, desc=cfg.algorithm.name)
         try:
+            self.collector = make_collector(cfg, self.env, self.algorithm.collection_policy(), self.episodes_per_iter,
+                                            self.algorithm.stored_keys)
             while self.iteration < self.iterations:
                 t0 = time.perf_counter()
                 row = self._iterate(names)
@@ -96,6 +100,9 @@ class Experiment:
                                 (("success", "success_rate"), ("reward", "reward"), ("col", "collisions_per_agent"))
                                 if f"train/{m}" in row})
         finally:
+            if self.collector is not None:
+                self.collector.shutdown()
+                self.collector = None
             bar.close()
             logger.close()
         if not self.last_eval:
@@ -103,8 +110,12 @@ class Experiment:
         return self.last_eval, self.frames
 
     def _iterate(self, names: tuple[str, ...]) -> dict:
-        data = collect(self.env, self.algorithm.collection_policy(), self.episodes_per_iter,
-                       self.algorithm.stored_keys)
+        if self.collector is not None:
+            self.algorithm.collection_policy()  # the algorithm's set-up for collecting (e.g. eval mode)
+            data = self.collector.collect()
+        else:
+            data = collect(self.env, self.algorithm.collection_policy(), self.episodes_per_iter,
+                           self.algorithm.stored_keys)
         stats = self.algorithm.update(data)
         self.iteration += 1
         self.frames += self.frames_per_iter
