@@ -10,7 +10,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS, EnvConfig
+from spacemarl.envs.config import DYNAMICS, INFO_MODES, EnvConfig
+from spacemarl.envs.tasks import get_task, task_names
 from spacemarl.errors import ConfigError, check_choice, check_range
 
 MODELS = ("graph", "mlp")
@@ -138,12 +139,14 @@ BUDGETS = {
 # Learner variants of the thesis's comparisons (Table 3.1, Figure 3.3, Table 3.4): `method=<name>`
 # (conf/method/<name>.yaml) sets the algorithm, the model, the information mode and the ground
 # pre-training together.
-# The teams of thesis Table 3.4 (task, agents, obstacles): `setup=<name>`.
-SETUPS = {
-    "rendezvous": {"task": "rendezvous", "n_agents": 3, "n_obstacles": 3},
-    "cluster": {"task": "cluster", "n_agents": 4, "n_obstacles": 1},
-    "trailing": {"task": "trailing", "n_agents": 3, "n_obstacles": 2},
-}
+
+
+def setups() -> dict[str, dict]:
+    """`setup=<name>`: each registered task with its team (thesis Table 3.4's, declared by the task file)."""
+    return {name: {"task": name, **get_task(name).team} for name in task_names()}
+
+
+SETUPS = setups()  # the built-in tasks' (register_configs reads the registry again)
 
 
 def _seed_list(seeds, budget_seeds) -> str:
@@ -175,7 +178,7 @@ def register_configs() -> None:
     cs.store(name="base", node=RunConfig)
     for d in DYNAMICS:  # the satellite env family, one option per dynamics model
         cs.store(group="env", name=d, node=EnvConfig(dynamics=d))
-    for t in TASKS:
+    for t in task_names():
         cs.store(group="task", name=t, node={"task": t}, package="env")
     for m in INFO_MODES:
         cs.store(group="info_mode", name=m, node={"info_mode": m}, package="env")
@@ -190,6 +193,6 @@ def register_configs() -> None:
         cs.store(group="logger", name=lg, node=LoggerConfig(backends=[lg]))
     cs.store(group="logger", name="all", node=LoggerConfig(backends=list(LOGGERS)))
     cs.store(group="logger", name="none", node=LoggerConfig(backends=[]))
-    for name, su in SETUPS.items():
+    for name, su in setups().items():
         cs.store(group="setup", name=name, package="_global_", node={"env": dict(su)})
     register_resolvers()

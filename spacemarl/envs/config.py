@@ -3,11 +3,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from spacemarl.envs.scenarios import SCENARIOS, check_scenario
+from spacemarl.envs.tasks import get_task, task_names
 from spacemarl.errors import ConfigError, check_choice, check_range
 
 DYNAMICS = ("ground", "cw", "cw_j2")
-TASKS = ("rendezvous", "cluster", "trailing")
+# The built-in tasks (spacemarl/envs/tasks/); validation reads the live registry, task_names().
+TASKS = task_names()
 INFO_MODES = ("local", "global", "graph")
 MOTIONS = ("fixed", "natural")
 REWARD_VARIANTS = ("repeated", "piecewise", "single")
@@ -15,7 +16,6 @@ REWARD_SHARING = ("team", "individual")
 PHYSICS = ("spec", "code_faithful")
 # auto: the fused numba kernels on CPU, the torch reference path on other devices
 BACKENDS = ("auto", "torch", "numba")
-DEFAULT_EPISODE_LENGTH = {"rendezvous": 25, "cluster": 30, "trailing": 30}
 
 
 @dataclass
@@ -42,8 +42,8 @@ class EnvConfig:
     dt_s: float = 30.0
     length_unit_km: float = 1.0
     time_unit_s: float = 300.0
-    episode_length: int = 0  # 0: the task default (rendezvous 25, formations 30)
-    # Reset distribution: random (SPEC 1) or a hand-designed set (spacemarl/envs/scenarios.py).
+    episode_length: int = 0  # 0: the task's own (rendezvous 25, formations 30)
+    # Reset distribution: random (SPEC 1) or one the task file offers (rendezvous: crossing).
     scenario: str = "random"
     agent_spawn_km: float = 1.0  # agents U(-a, a)^2
     target_spawn_km: float = 0.8  # goals, landmarks and obstacles U(-a, a)^2
@@ -69,12 +69,12 @@ class EnvConfig:
 
     @property
     def steps_per_episode(self) -> int:
-        return self.episode_length or DEFAULT_EPISODE_LENGTH[self.task]
+        return self.episode_length or get_task(self.task).episode_length
 
     @property
     def n_landmarks(self) -> int:
-        """Goal entities: one per agent (rendezvous), one (cluster) or two (trailing) landmarks."""
-        return {"rendezvous": self.n_agents, "cluster": 1, "trailing": 2}[self.task]
+        """Landmark entities, as the task declares (rendezvous: one per agent, cluster 1, trailing 2)."""
+        return get_task(self.task).n_landmarks(self.n_agents)
 
     @property
     def n_entities(self) -> int:
@@ -92,7 +92,7 @@ class EnvConfig:
         """Raise ConfigError naming the first bad key, its value and the valid choices."""
         p = "env."
         check_choice(p + "dynamics", self.dynamics, DYNAMICS)
-        check_choice(p + "task", self.task, TASKS)
+        check_choice(p + "task", self.task, task_names())
         check_choice(p + "info_mode", self.info_mode, INFO_MODES)
         check_choice(p + "goal_motion", self.goal_motion, MOTIONS)
         check_choice(p + "obstacle_motion", self.obstacle_motion, MOTIONS)
@@ -100,9 +100,8 @@ class EnvConfig:
         check_choice(p + "reward_sharing", self.reward_sharing, REWARD_SHARING)
         check_choice(p + "physics", self.physics, PHYSICS)
         check_choice(p + "backend", self.backend, BACKENDS)
-        check_choice(p + "scenario", self.scenario, SCENARIOS)
-        check_scenario(self.scenario, self.n_agents, self.task)
         check_range(p + "n_agents", self.n_agents, 1)
+        self._check_task()
         check_range(p + "n_obstacles", self.n_obstacles, 0)
         check_range(p + "episode_length", self.episode_length, 0)
         check_range(p + "inclination_deg", self.inclination_deg, 0.0, 180.0)
@@ -121,6 +120,19 @@ class EnvConfig:
         for s in self.noise_sigma:
             check_range(p + "noise_sigma[]", float(s), 0.0)
         return self
+
+    def _check_task(self) -> None:
+        """What the task file allows: its scenarios, its dynamics models, its own constraints."""
+        task = get_task(self.task)
+        scenarios = sorted({s for t in task_names() for s in get_task(t).scenarios}, key=lambda s: (s != "random", s))
+        check_choice("env.scenario", self.scenario, scenarios)
+        if self.scenario not in task.scenarios:
+            raise ConfigError(f"env.scenario={self.scenario!r} is not valid for env.task={self.task!r}; choose one "
+                              f"of: {', '.join(task.scenarios)}")
+        if task.dynamics is not None and self.dynamics not in task.dynamics:
+            raise ConfigError(f"env.dynamics={self.dynamics!r} is not valid for env.task={self.task!r}; choose one "
+                              f"of: {', '.join(task.dynamics)}")
+        task.check(self)
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":

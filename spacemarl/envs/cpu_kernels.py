@@ -1,12 +1,16 @@
 """Fused CPU kernels (numba) for SatelliteEnv: one pass over each world per step.
 
-They compute exactly what the torch reference path in ``satellite_env.py`` computes (the tests run
-both backends side by side), but write every output straight into its batch-first tensor instead of
-building ~40 intermediate tensors. Each kernel has a serial and a ``prange`` (multi-threaded) entry
+They compute exactly the geometry the torch reference path in ``satellite_env.py`` computes
+(dynamics, observations, graph, contacts, goal distances; the tests run both backends side by side),
+but write every output straight into its batch-first tensor instead of building ~40 intermediate
+tensors. Nothing here knows a task: goals come in as an array (from the task file, in torch), and
+rewards and success are computed from the outputs (goal distances, arrivals, contacts) by the env's
+one torch scoring code. Each kernel has a serial and a ``prange`` (multi-threaded) entry
 point over the same function of a block of worlds; all arrays are batch-first and C-contiguous:
 
     state [B, E, 4]  (x, y, vx, vy) of agents, then landmarks, then obstacles
-    goals [B, N, 2]  each agent's goal (only read when ``goals_from_landmarks`` is False)
+    goals [B, N, 2]  each agent's goal (any strides: a view of the landmarks where they are the goals)
+    acc   [C, B, N]  per-agent episode accumulators, channel first (spacemarl/envs/metrics.py)
 """
 from __future__ import annotations
 
@@ -15,13 +19,13 @@ import math
 import numba as nb
 import numpy as np
 
-from spacemarl.envs.config import INFO_MODES, REWARD_VARIANTS
-from spacemarl.envs.metrics import BURNS, COLL_EVENTS, COLL_STEPS, CONNECTED, DISTANCE, FIRST_ARRIVAL, REACHED, REWARD
+from spacemarl.envs.config import INFO_MODES
+from spacemarl.envs.metrics import (BURNS, COLL_EVENTS, COLL_STEPS, CONNECTED, DISTANCE, FIRST_ARRIVAL, LAST_AWAY,
+                                    REACHED)
 from spacemarl.utils.jit import njit_cached
 
-# info modes and reward variants enter the kernels as their index in the config's tuples
+# info modes enter the kernels as their index in the config's tuple
 INFO_GLOBAL, INFO_GRAPH = INFO_MODES.index("global"), INFO_MODES.index("graph")
-REWARD_REPEATED, REWARD_PIECEWISE = REWARD_VARIANTS.index("repeated"), REWARD_VARIANTS.index("piecewise")
 # Work items of the multi-threaded kernels: contiguous blocks of worlds (a few per thread).
 CHUNKS = 16
 
@@ -117,22 +121,17 @@ def advance_parallel(state, phi, burn, gamma, action, n, p0, p1, contact_force, 
 
 
 @_jit
-def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
-                   obs, feat, edge, edist,
-                   score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
-                   collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                   fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
-    """Observations of worlds lo..hi-1; with ``score``, also contacts, rewards, episode accumulators and
-    done flags (returns how many worlds are done)."""
+def _observe_worlds(lo, hi, state, goals, n, noise, sigma, info_mode, goal_keep, rho, obs, feat, edge, edist,
+                    score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len, collision_dist,
+                    goal_radius, goal_dist, at_goal, first, contacts, steps_per_episode, done):
+    """Observations of worlds lo..hi-1 and each agent's distance to its goal; with ``score``, also
+    contacts, arrivals (at_goal, first), the backend's accumulators and the done flags (returns how
+    many worlds are done). Goals, rewards and success are the task file's, in torch (SatelliteEnv)."""
     e = state.shape[1]
     n_done = 0
     graph = info_mode == INFO_GRAPH
     noisy = noise.shape[0] > 0
     for b in range(lo, hi):
-        # scratch[b, i]: 0-1 agent i's goal, 2 its distance to it, 3 its contacts, 4 its reward
-        for i in range(n):
-            scratch[b, i, 0] = state[b, n + i, 0] if goals_from_landmarks else goals[b, i, 0]
-            scratch[b, i, 1] = state[b, n + i, 1] if goals_from_landmarks else goals[b, i, 1]
         comm_b = 0
         for i in range(n):
             px, py, vx, vy = state[b, i, 0], state[b, i, 1], state[b, i, 2], state[b, i, 3]
@@ -146,11 +145,11 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
             obs[b, i, 1] = ovy
             obs[b, i, 2] = ox
             obs[b, i, 3] = oy
-            obs[b, i, 4] = scratch[b, i, 0] - ox
-            obs[b, i, 5] = scratch[b, i, 1] - oy
-            gx = scratch[b, i, 0] - px
-            gy = scratch[b, i, 1] - py
-            scratch[b, i, 2] = math.sqrt(gx * gx + gy * gy)
+            obs[b, i, 4] = goals[b, i, 0] - ox
+            obs[b, i, 5] = goals[b, i, 1] - oy
+            gx = goals[b, i, 0] - px
+            gy = goals[b, i, 1] - py
+            goal_dist[b, i] = math.sqrt(gx * gx + gy * gy)
             if info_mode == INFO_GLOBAL:
                 col = 6
                 for j in range(e):
@@ -158,7 +157,7 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
                         obs[b, i, col] = state[b, j, 0] - ox
                         obs[b, i, col + 1] = state[b, j, 1] - oy
                         col += 2
-            contacts = 0  # integer counters: no float dependency chain through the loop
+            n_contacts = 0  # integer counters: no float dependency chain through the loop
             new_contacts = 0
             connected = False
             for j in range(e):
@@ -172,8 +171,8 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
                     feat[b, i, j, 1] = sy - oy
                     feat[b, i, j, 2] = state[b, j, 2] - ovx
                     feat[b, i, j, 3] = state[b, j, 3] - ovy
-                    tx = scratch[b, j, 0] if j < n else sx
-                    ty = scratch[b, j, 1] if j < n else sy
+                    tx = goals[b, j, 0] if j < n else sx
+                    ty = goals[b, j, 1] if j < n else sy
                     feat[b, i, j, 4] = (tx - ox) * goal_keep[i, j]
                     feat[b, i, j, 5] = (ty - oy) * goal_keep[i, j]
                     edge[b, i, j] = is_edge
@@ -181,51 +180,31 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
                 if score:
                     contact = d < collision_dist and collide[i, j]  # rare: a well-predicted branch
                     if contact:
-                        contacts += 1
+                        n_contacts += 1
                         if not prev_contact[b, i, j]:
                             new_contacts += 1
                     prev_contact[b, i, j] = contact
                     connected |= is_edge
                     comm_b += is_edge & agent_agent[i, j]
             if score:
-                scratch[b, i, 3] = contacts
-                acc[b, i, COLL_EVENTS] += new_contacts
-                acc[b, i, CONNECTED] += connected
+                arrived = goal_dist[b, i] < goal_radius
+                new = arrived and acc[REACHED, b, i] == 0.0
+                at_goal[b, i] = arrived
+                first[b, i] = new
+                if new:
+                    acc[REACHED, b, i] += 1.0
+                    acc[FIRST_ARRIVAL, b, i] += t[b]
+                if not arrived:
+                    acc[LAST_AWAY, b, i] = t[b]
+                contacts[b, i] = n_contacts
+                acc[COLL_STEPS, b, i] += n_contacts
+                acc[COLL_EVENTS, b, i] += new_contacts
+                acc[CONNECTED, b, i] += connected
+                acc[BURNS, b, i] += action[b, i] > 0
+                acc[DISTANCE, b, i] += step_len[b, i]
         if not score:
             continue
         comm[b] += comm_b
-        shaped = 0.0
-        if not is_rendezvous:
-            for i in range(n):
-                shaped += scratch[b, i, 2]
-            shaped = min(shaped / n, distance_clip)
-        total = 0.0
-        for i in range(n):
-            arrived_now = scratch[b, i, 2] < goal_radius
-            first = arrived_now and acc[b, i, REACHED] == 0.0
-            if is_rendezvous:
-                if not arrived_now:
-                    scratch[b, i, 4] = -scratch[b, i, 2]
-                elif reward_variant == REWARD_REPEATED or first:
-                    scratch[b, i, 4] = goal_bonus
-                else:
-                    scratch[b, i, 4] = 0.1 * goal_bonus if reward_variant == REWARD_PIECEWISE else 0.0
-            else:
-                scratch[b, i, 4] = -shaped
-            scratch[b, i, 4] -= collision_penalty * scratch[b, i, 3]
-            if action[b, i] > 0:
-                scratch[b, i, 4] -= fuel_per_burn  # SPEC 6 fuel price per non-null action
-            total += scratch[b, i, 4]
-            at_goal[b, i] = arrived_now
-            if first:
-                acc[b, i, REACHED] += 1.0
-                acc[b, i, FIRST_ARRIVAL] += t[b]
-            acc[b, i, COLL_STEPS] += scratch[b, i, 3]
-            acc[b, i, BURNS] += action[b, i] > 0
-            acc[b, i, DISTANCE] += step_len[b, i]
-            acc[b, i, REWARD] += scratch[b, i, 4]
-        for i in range(n):
-            reward[b, i, 0] = total if team else scratch[b, i, 4]
         finished = t[b] >= steps_per_episode
         done[b, 0] = finished
         n_done += finished
@@ -233,35 +212,26 @@ def _observe_worlds(lo, hi, state, goals, goals_from_landmarks, n, noise, sigma,
 
 
 @_jit
-def observe_serial(state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
-                   obs, feat, edge, edist,
-                   score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
-                   collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                   fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
-    return _observe_worlds(0, state.shape[0], state, goals, goals_from_landmarks, n, noise, sigma, info_mode,
-                           goal_keep, rho, obs, feat, edge, edist,
-                           score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
-                           collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
-                           collision_penalty, fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode,
-                           done, scratch)
+def observe_serial(state, goals, n, noise, sigma, info_mode, goal_keep, rho, obs, feat, edge, edist,
+                   score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len, collision_dist,
+                   goal_radius, goal_dist, at_goal, first, contacts, steps_per_episode, done):
+    return _observe_worlds(0, state.shape[0], state, goals, n, noise, sigma, info_mode, goal_keep, rho, obs, feat,
+                           edge, edist, score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
+                           collision_dist, goal_radius, goal_dist, at_goal, first, contacts, steps_per_episode, done)
 
 
 @_compiled(parallel=True)
-def observe_parallel(state, goals, goals_from_landmarks, n, noise, sigma, info_mode, goal_keep, rho,
-                     obs, feat, edge, edist,
-                     score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
-                     collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus, collision_penalty,
-                     fuel_per_burn, distance_clip, team, reward, at_goal, steps_per_episode, done, scratch):
+def observe_parallel(state, goals, n, noise, sigma, info_mode, goal_keep, rho, obs, feat, edge, edist,
+                     score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len, collision_dist,
+                     goal_radius, goal_dist, at_goal, first, contacts, steps_per_episode, done):
     n_worlds = state.shape[0]
     chunk = (n_worlds + CHUNKS - 1) // CHUNKS
     n_done = 0
     for c in nb.prange(CHUNKS):
-        n_done += _observe_worlds(c * chunk, min(n_worlds, (c + 1) * chunk), state, goals, goals_from_landmarks, n,
-                                  noise, sigma, info_mode, goal_keep, rho, obs, feat, edge, edist,
-                                  score, t, acc, comm, prev_contact, collide, agent_agent, action, step_len,
-                                  collision_dist, goal_radius, is_rendezvous, reward_variant, goal_bonus,
-                                  collision_penalty, fuel_per_burn, distance_clip, team, reward, at_goal,
-                                  steps_per_episode, done, scratch)
+        n_done += _observe_worlds(c * chunk, min(n_worlds, (c + 1) * chunk), state, goals, n, noise, sigma,
+                                  info_mode, goal_keep, rho, obs, feat, edge, edist, score, t, acc, comm,
+                                  prev_contact, collide, agent_agent, action, step_len, collision_dist,
+                                  goal_radius, goal_dist, at_goal, first, contacts, steps_per_episode, done)
     return n_done
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from spacemarl.envs import cpu_kernels as K
-from spacemarl.envs.config import INFO_MODES, REWARD_VARIANTS
+from spacemarl.envs.config import INFO_MODES
 
 # Worlds per call from which the multi-threaded kernels beat the serial ones (measured on 2 cores).
 PARALLEL_MIN_WORLDS = 256
@@ -26,10 +26,12 @@ _NO_LOCK = contextlib.nullcontext()
 
 
 class Scored(NamedTuple):
-    """What a step adds to an observation: reward [B, N, 1], at_goal [B, N], done [B, 1], done count."""
+    """What a step adds to an observation, per agent [B, N]: within the goal radius, there for the
+    first time this episode, contacts (float); and done [B, 1], the done count."""
 
-    reward: torch.Tensor
     at_goal: torch.Tensor
+    first: torch.Tensor
+    contacts: torch.Tensor
     done: torch.Tensor
     n_done: int
 
@@ -52,40 +54,33 @@ class FusedStepper:
         sigma = env._noise_sigma.view(n) if env._noise_sigma is not None else torch.zeros(n, dtype=dt)
         self.sigma = np_(sigma)
         self.no_noise = torch.zeros(0, n, 4, dtype=dt).numpy()
-        self.no_goals = torch.zeros(0, n, 2, dtype=dt).numpy()
         self.passive = (env._passive.start, env._passive.stop) if env._passive is not None else (0, 0)
         self.info_mode = INFO_MODES.index(cfg.info_mode)
-        self.reward_variant = REWARD_VARIANTS.index(cfg.reward_variant)
-        self.rendezvous = cfg.task == "rendezvous"
-        self.team = cfg.reward_sharing == "team"
         # Mutable buffers: the env's (state, step counters, accumulators, contacts) and our own. The
         # kernels see numpy views of them, made by _bind() and remade after a copy or unpickling.
-        scratch = torch.zeros(b, n, 8, dtype=dt)  # per-agent working values; [..., 2]: distance to goal
-        self._buffers = {"step_len": torch.zeros(b, n, dtype=dt), "scratch": scratch,
-                         "at_goal": torch.zeros(b, n, dtype=torch.bool)}
+        self._buffers = {"step_len": torch.zeros(b, n, dtype=dt), "scratch": torch.zeros(b, n, 6, dtype=dt),
+                         "goal_dist": torch.zeros(b, n, dtype=dt), "contacts": torch.zeros(b, n, dtype=dt),
+                         "at_goal": torch.zeros(b, n, dtype=torch.bool), "first": torch.zeros(b, n, dtype=torch.bool)}
         self.attach(env)
         self.no_action = torch.zeros(0, n, dtype=torch.long).numpy()
         self.np_dtype = self.state.dtype
         # distance thresholds in the state's dtype: the comparisons then match the torch path exactly
         self.rho, self.collision_dist, self.goal_radius = (self.np_dtype.type(x) for x in
                                                             (env.rho, env.collision_dist, env.goal_radius))
-        self.goal_bonus, self.collision_penalty = float(cfg.goal_bonus), float(cfg.collision_penalty)
-        self.fuel_per_burn = float(cfg.fuel_per_burn)
-        self.distance_clip = cfg.distance_clip_km / env.units.length_km
         self._empty_graph = (torch.zeros(0, n, e, 6, dtype=dt).numpy(), torch.zeros(0, n, e, dtype=torch.bool).numpy(),
                              torch.zeros(0, n, e, dtype=dt).numpy())
 
     def attach(self, env) -> None:
         """Share ``env``'s mutable buffers (at construction, and again after the env is copied or unpickled)."""
         self.env = env
-        self._buffers.update(state=env._state, t=env.t, acc=env.acc, comm=env.comm_edges,
+        self._buffers.update(state=env._state, t=env.t, acc=env._acc, comm=env.comm_edges,
                              prev_contact=env._prev_contact)
         self._make_views()
         self._bind()
 
     def _make_views(self) -> None:
-        self.goal_dist = self._buffers["scratch"][..., 2]
-        self.at_goal_t = self._buffers["at_goal"]
+        self.goal_dist_t, self.contacts_t = self._buffers["goal_dist"], self._buffers["contacts"]
+        self.at_goal_t, self.first_t = self._buffers["at_goal"], self._buffers["first"]
 
     def _bind(self) -> None:
         for name, tensor in self._buffers.items():
@@ -94,7 +89,7 @@ class FusedStepper:
 
     def __getstate__(self) -> dict:
         # numpy views and tensor views would be copied apart from their bases: leave them out, remake them
-        state = {k: v for k, v in self.__dict__.items() if k not in self._buffers and k != "goal_dist"}
+        state = {k: v for k, v in self.__dict__.items() if k not in self._buffers and not k.endswith("_t")}
         state["_bound"] = False
         return state
 
@@ -128,12 +123,13 @@ class FusedStepper:
             raise ValueError(f"action {int(act.view(-1)[bad])} of agent {agent} in world {world} is out of range; "
                              f"valid: 0..{self.burn.shape[0] - 1}")
 
-    def observe(self, goals: torch.Tensor | None, noise: torch.Tensor | None, score: bool,
+    def observe(self, goals: torch.Tensor, noise: torch.Tensor | None, score: bool,
                 action: torch.Tensor | None = None) -> tuple[dict, torch.Tensor, Scored | None]:
-        """Fresh observation tensors; with ``score`` (a step), also rewards, accumulators and done flags.
+        """Fresh observation tensors of every world, whose agents' goals are ``goals`` [B, N, 2]; with
+        ``score`` (a step), also arrivals, contacts, the backend's accumulators and done flags.
 
-        Returns (agents dict, goal distance [B, N], Scored or None); the goal distance and at-goal
-        flags are views of reused buffers, valid until the next call.
+        Returns (agents dict, goal distance [B, N], Scored or None); the goal distances, arrivals and
+        contacts are reused buffers, valid until the next call.
         """
         if not self._bound:
             self._bind()
@@ -147,22 +143,18 @@ class FusedStepper:
                           edge_mask=torch.from_numpy(graph_np[1]), edge_dist=torch.from_numpy(graph_np[2]))
         else:
             graph_np = self._empty_graph
-        reward = np.empty((b, n, 1) if score else (0, n, 1), dt)
         done = np.empty((b, 1) if score else (0, 1), np.bool_)
         act = action.contiguous().numpy() if action is not None else self.no_action
         parallel = self._parallel()
         kernel = K.observe_parallel if parallel else K.observe_serial
-        goals_np = self.no_goals if goals is None else goals.contiguous().numpy()
         noise_np = self.no_noise if noise is None else noise.contiguous().numpy()
         with _PARALLEL_LOCK if parallel else _NO_LOCK:
-            n_done = kernel(self.state, goals_np, goals is None, n, noise_np, self.sigma, self.info_mode,
+            n_done = kernel(self.state, goals.numpy(), n, noise_np, self.sigma, self.info_mode,
                             self.goal_keep, self.rho, obs, *graph_np,
                             score, self.t, self.acc, self.comm, self.prev_contact, self.collide, self.agent_agent,
-                            act, self.step_len, self.collision_dist, self.goal_radius, self.rendezvous,
-                            self.reward_variant, self.goal_bonus, self.collision_penalty, self.fuel_per_burn,
-                            self.distance_clip,
-                            self.team, reward, self.at_goal, env.steps_per_episode, done, self.scratch)
+                            act, self.step_len, self.collision_dist, self.goal_radius, self.goal_dist, self.at_goal,
+                            self.first, self.contacts, env.steps_per_episode, done)
         if not score:
-            return agents, self.goal_dist, None
-        return agents, self.goal_dist, Scored(torch.from_numpy(reward), self.at_goal_t, torch.from_numpy(done),
-                                              int(n_done))
+            return agents, self.goal_dist_t, None
+        return agents, self.goal_dist_t, Scored(self.at_goal_t, self.first_t, self.contacts_t, torch.from_numpy(done),
+                                                int(n_done))

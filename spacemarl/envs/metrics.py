@@ -9,14 +9,19 @@ METRIC_NAMES = (
     "collision_events_per_agent", "collision_episode_rate", "delta_v_per_agent_mps",
     "distance_per_agent_m", "burns_per_agent", "reward", "reward_per_agent", "connectivity", "comm_frequency",
 )
-# per-agent accumulator channels
-REACHED, FIRST_ARRIVAL, COLL_STEPS, COLL_EVENTS, BURNS, DISTANCE, REWARD, CONNECTED = range(8)
-N_CHANNELS = 8
+# Per-agent accumulator channels. Counted by each step backend (geometry and goal arrival): contact
+# steps, new contacts, burns, distance travelled, steps with an edge, reached (0/1), first arrival
+# step (these seven by addition), the last step away from the goal; counted by the env's one scoring
+# code from the task file's reward: the reward.
+COLL_STEPS, COLL_EVENTS, BURNS, DISTANCE, CONNECTED, REACHED, FIRST_ARRIVAL, LAST_AWAY, REWARD = range(9)
+N_ADDITIVE_BACKEND_CHANNELS = 7
+N_CHANNELS = 9
 
 
-def episode_metrics(acc: torch.Tensor, comm_edges: torch.Tensor, at_goal: torch.Tensor, steps: int,
-                    delta_v_per_burn_mps: float, length_m: float) -> torch.Tensor:
-    """[B, len(METRIC_NAMES)] from the per-agent accumulators ``acc`` [B, N, N_CHANNELS]."""
+def episode_metrics(acc: torch.Tensor, comm_edges: torch.Tensor, at_goal: torch.Tensor, success: torch.Tensor,
+                    steps: int, delta_v_per_burn_mps: float, length_m: float) -> torch.Tensor:
+    """[B, len(METRIC_NAMES)] from the per-agent accumulators ``acc`` [B, N, N_CHANNELS], the agents at
+    their goals at the last step ``at_goal`` [B, N] and the task's success test ``success`` [B]."""
     n = acc.shape[1]
     reached = acc[..., REACHED] > 0
     arrival = torch.where(reached, acc[..., FIRST_ARRIVAL], torch.full_like(acc[..., 0], steps)) / steps
@@ -24,7 +29,7 @@ def episode_metrics(acc: torch.Tensor, comm_edges: torch.Tensor, at_goal: torch.
     burns = acc[..., BURNS].mean(-1)  # non-null actions per agent (SPEC 6)
     comm = comm_edges / (n * (n - 1) * steps) if n > 1 else torch.zeros_like(comm_edges)
     out = [
-        reached.all(-1).to(acc.dtype),
+        success.to(acc.dtype),
         at_goal.all(-1).to(acc.dtype),
         arrival.mean(-1),
         coll.mean(-1),

@@ -5,6 +5,9 @@ Entities are stored in one tensor, agents first, then landmarks (goals), then ob
 or entities in Python in ``_step`` or ``_reset``. Two interchangeable step implementations
 (``backend``): fused numba kernels that make one pass over each world (CPU; spacemarl/envs/fused.py)
 and plain torch ops on batch-last views (any device; the reference the kernels are tested against).
+Both compute only task-independent geometry (and which agents are within the goal radius of the goals
+they are given); goals, rewards, success and resets come from the task file (spacemarl/envs/tasks/),
+through one torch implementation (``_update_goals``, ``_score``, ``_step``, ``_sample_worlds``).
 """
 from __future__ import annotations
 
@@ -17,9 +20,8 @@ from torchrl.envs import EnvBase
 from spacemarl.envs import metrics as M
 from spacemarl.envs.config import EnvConfig
 from spacemarl.envs.dynamics import LinearStep, ground_step, orbit_step
-from spacemarl.envs.sampling import check_packable, placement_dtype, sample_separated
-from spacemarl.envs.scenarios import crossing_points
-from spacemarl.envs.tasks import TaskTargets
+from spacemarl.envs.sampling import placement_dtype
+from spacemarl.envs.tasks import Episode, Step, get_task
 from spacemarl.envs.units import Units, mean_motion_rad_s, schweighart_sedwick_c
 from spacemarl.errors import ConfigError, check_range
 from spacemarl.utils.allocator import tune_allocator
@@ -62,7 +64,6 @@ class SatelliteEnv(EnvBase):
         # restores every random stream of the env.
         self._rng = torch.Generator()
         self._build_constants()
-        self._check_feasible()
         self._build_specs()
         self._allocate_state()
         self._fused = None
@@ -124,24 +125,17 @@ class SatelliteEnv(EnvBase):
         self._goal_keep = (~self._agent_agent).to(dt).view(n, e, 1, 1)
         others = [j for i in range(n) for j in range(e) if j != i]
         self._others_flat = torch.tensor(others, dtype=torch.long, device=dev).view(n, e - 1)
-        self.targets = TaskTargets(cfg.task, n, cfg.formation_radius_km / L, dt, dev)
+        self._ones_n = torch.ones(n, dtype=dt, device=dev)
+        # the task file: goals, reward terms, success test, resets (checks that its resets can place
+        # the entities)
+        self.task = get_task(cfg.task)(self)
         g = self.n_landmarks
-        self._passive = slice(n, n + g + self.n_obstacles) if cfg.goal_motion == "natural" and cfg.obstacle_motion == "natural" \
-            else slice(n, n + g) if cfg.goal_motion == "natural" \
-            else slice(n + g, e) if cfg.obstacle_motion == "natural" else None
+        goals_coast = cfg.goal_motion == "natural"
+        obstacles_coast = (self.task.obstacle_motion or cfg.obstacle_motion) == "natural"
+        self._passive = slice(n, e) if goals_coast and obstacles_coast else slice(n, n + g) if goals_coast \
+            else slice(n + g, e) if obstacles_coast else None
         if cfg.dynamics == "ground":
             self._passive = None  # no drift on the ground: passive entities start and stay at rest
-        # reset separations (CPU, float64: the sampler casts them to its placement dtype)
-        goal_sep = torch.full((g + self.n_obstacles,) * 2, cfg.goal_separation_km / L, dtype=torch.float64)
-        goal_sep[g:, g:] = 0.0  # obstacles need not avoid each other
-        self._target_sep = goal_sep
-        self._agent_sep = torch.full((n, n), cfg.agent_separation_km / L, dtype=torch.float64)
-
-    def _check_feasible(self) -> None:
-        cfg, L = self.cfg, self.units.length_km
-        check_packable(self.n_landmarks, cfg.target_spawn_km / L, cfg.goal_separation_km / L, "goals")
-        check_packable(self.n_agents + self.n_obstacles, cfg.agent_spawn_km / L, cfg.agent_separation_km / L,
-                       "agents and obstacles")
 
     def _build_specs(self) -> None:
         b, n, e, dev, dt = self.batch_size[0], self.n_agents, self.n_entities, self.device, self.dtype
@@ -176,11 +170,12 @@ class SatelliteEnv(EnvBase):
         # transposes its outputs to batch-first once.
         self._state = torch.zeros(b, e, 4, dtype=dt, device=dev)
         self.t = torch.zeros(b, dtype=torch.long, device=dev)
-        self.acc = torch.zeros(b, n, M.N_CHANNELS, dtype=dt, device=dev)
+        # per-agent episode accumulators, stored channel first (each channel contiguous); ``acc`` [B, N, C]
+        self._acc = torch.zeros(M.N_CHANNELS, b, n, dtype=dt, device=dev)
         self.comm_edges = torch.zeros(b, dtype=dt, device=dev)
         self._prev_contact = torch.zeros(b, n, e, dtype=torch.bool, device=dev)
-        # formation goals are matched each step (rendezvous goals are views of the landmarks)
-        self._goal_pos = torch.zeros(b, n, 2, dtype=dt, device=dev) if self.cfg.task != "rendezvous" else None
+        # the task's goals as of the last observation (a view of the landmarks where they are the goals)
+        self._goals = [torch.zeros(b, n, 2, dtype=dt, device=dev)]
         self.edge_t = torch.zeros(n, e, b, dtype=torch.bool, device=dev)  # torch path: last observation's graph
         self.dist_t = torch.zeros(n, e, b, dtype=dt, device=dev)
         self._no_metrics = torch.zeros(b, len(M.METRIC_NAMES), dtype=dt, device=dev)
@@ -192,21 +187,20 @@ class SatelliteEnv(EnvBase):
     # Attributes that are views of other tensors. Pickling copies each view into a storage of its
     # own (deepcopy would not, but goes through the same hooks), so they are left out of the pickled
     # state and made again from their bases.
-    _VIEWS = ("_node_type", "_traj_rows", "_world0_pos")
+    _VIEWS = ("_node_type", "_traj_rows", "_world0_pos", "_landmark_pos", "_agent_pos", "_goals", "acc")
 
     def _make_views(self) -> None:
-        b, n, e, g = self.batch_size[0], self.n_agents, self.n_entities, self.n_landmarks
+        b, n, e = self.batch_size[0], self.n_agents, self.n_entities
         self._node_type = self._types.view(1, 1, e).expand(b, n, e)
         self._traj_rows = self._traj.unbind(0)  # views made once: recording is then a single copy
         self._world0_pos = self._state[0, :, :2]
-        if self.cfg.task == "rendezvous":  # rendezvous goals are the landmarks themselves
-            self._goal_pos = self._state[:, n:n + g, :2]
+        self.acc = self._acc.permute(1, 2, 0)
+        self._landmark_pos, self._agent_pos = self._state[:, n:n + self.n_landmarks, :2], self._state[:, :n, :2]
+        if not hasattr(self, "_goals"):  # unpickled: goals again from the state
+            self._goals = [self.task.goals(self._landmark_pos, self._agent_pos)]
 
     def __getstate__(self) -> dict:
-        state = {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
-        if self.cfg.task == "rendezvous":
-            state["_goal_pos"] = None
-        return state
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
 
     def __setstate__(self, state: dict) -> None:
         super().__setstate__(state)
@@ -269,7 +263,10 @@ class SatelliteEnv(EnvBase):
             any_done = bool(done.any())
         agents["reward"] = reward
         if any_done:
-            em = M.episode_metrics(self.acc, self.comm_edges, at_goal, self.steps_per_episode,
+            acc = self.acc
+            success = self.task.success(Episode(acc[..., M.REACHED] > 0, at_goal, acc[..., M.LAST_AWAY],
+                                                self.steps_per_episode))
+            em = M.episode_metrics(acc, self.comm_edges, at_goal, success, self.steps_per_episode,
                                    self.delta_v_per_burn_mps, self.units.length_km * 1e3)
             metrics = torch.where(done, em, 0.0)
         else:
@@ -298,16 +295,24 @@ class SatelliteEnv(EnvBase):
         """One step through the numba kernels: (agent outputs, reward, at_goal, done, any done)."""
         self._fused.advance(action)
         self.t.add_(1)  # in place: assigning attributes of an nn.Module is slow
-        agents, _, sc = self._fused.observe(self._formation_goals(), self._noise(), True, action)
-        return agents, sc.reward, sc.at_goal, sc.done, sc.n_done > 0
+        agents, goal_dist, sc = self._fused.observe(self._update_goals(), self._noise(), True, action)
+        reward = self._score(Step(goal_dist, sc.at_goal, sc.first, sc.contacts, action, self.t.unsqueeze(-1)))
+        return agents, reward, sc.at_goal, sc.done, sc.n_done > 0
 
-    def _formation_goals(self) -> torch.Tensor | None:
-        """Matched formation targets [B, N, 2] (None for rendezvous, whose goals are the landmarks)."""
-        if self.cfg.task == "rendezvous":
-            return None
-        n, g = self.n_agents, self.n_landmarks
-        self._goal_pos.copy_(self.targets.goals(self._state[:, n:n + g, :2], self._state[:, :n, :2]))
-        return self._goal_pos
+    def _update_goals(self) -> torch.Tensor:
+        """Each agent's goal [B, N, 2] from the task file (its targets, matched): ``goal_pos``."""
+        goals = self.task.goals(self._landmark_pos, self._agent_pos)
+        self._goals[0] = goals  # a list: assigning an attribute of an nn.Module is slow
+        return goals
+
+    def _score(self, step: Step) -> torch.Tensor:
+        """The one reward code of both backends: the task file's reward of ``step``, added to the
+        reward accumulator and shared as env.reward_sharing says: [B, N, 1]."""
+        reward = self.task.reward(step)
+        self.acc[..., M.REWARD].add_(reward)
+        if self.cfg.reward_sharing == "team":  # (a product with ones: torch's sum over a short last dim is slow)
+            return torch.outer(torch.mv(reward, self._ones_n), self._ones_n).unsqueeze(-1)
+        return reward.unsqueeze(-1).contiguous()
 
     def _noise(self) -> torch.Tensor | None:
         """Standard-normal draws [B, N, 4] for the agents' own-state noise (None without noise)."""
@@ -331,48 +336,36 @@ class SatelliteEnv(EnvBase):
         agents, goal_dist = self._observe()
         contact_t = (self.dist_t < self.collision_dist) & self._collide_mask
         n_coll = contact_t.sum(1).T.to(self.dtype)
-        at_goal = goal_dist < self.goal_radius
-        reward = self._reward(goal_dist, at_goal, n_coll, action)
-        self._accumulate(action, old_pos_t, at_goal, contact_t, n_coll, reward)
-        team = reward.sum(-1, keepdim=True).expand(-1, n) if self.cfg.reward_sharing == "team" else reward
-        return agents, team.unsqueeze(-1).contiguous(), at_goal
+        at_goal, first = self._accumulate(action, old_pos_t, goal_dist, contact_t, n_coll)
+        reward = self._score(Step(goal_dist, at_goal, first, n_coll, action, self.t.unsqueeze(-1)))
+        return agents, reward, at_goal
 
     # ------------------------------------------------------------------ mechanics
     def _sample_worlds(self, m: int) -> torch.Tensor:
-        """Fresh [m, E, 4] states with SPEC 1 separations; agents at rest.
+        """Fresh [m, E, 4] states from the task file's reset (SPEC 1 by default).
 
-        Drawn on CPU from ``self._rng`` by the one sequential sampler (spacemarl/envs/sampling.py),
-        then moved to the device: the same for both backends and every device.
+        Drawn on CPU from ``self.rng`` (the one sequential sampler, spacemarl/envs/sampling.py, in
+        the placement dtype), then moved to the device: the same for both backends and every device.
         """
-        cfg, L, work = self.cfg, self.units.length_km, placement_dtype(self.dtype)
-        n, g = self.n_agents, self.n_landmarks
-        if cfg.scenario == "crossing":
-            pos = self._sample_crossing(m, work)
-        else:
-            targets = sample_separated(m, g + self.n_obstacles, cfg.target_spawn_km / L, self._target_sep,
-                                       self._rng, work)
-            agents = sample_separated(m, n, cfg.agent_spawn_km / L, self._agent_sep, self._rng, work,
-                                      fixed=targets[:, g:], fixed_separation=cfg.agent_separation_km / L)
-            pos = torch.cat([agents, targets], 1)
-        return self._with_passive_velocity(pos).to(dtype=self.dtype, device=self.device)
+        fresh = self.task.reset(self, m)
+        want = (m, self.n_entities, 4)
+        if tuple(fresh.shape) != want or fresh.device.type != "cpu" or fresh.dtype != placement_dtype(self.dtype):
+            raise RuntimeError(f"task {self.cfg.task!r}: reset() gave {tuple(fresh.shape)} {fresh.dtype} on "
+                               f"{fresh.device}; valid: {want} {placement_dtype(self.dtype)} on cpu")
+        return fresh.to(dtype=self.dtype, device=self.device)
 
-    def _with_passive_velocity(self, pos: torch.Tensor) -> torch.Tensor:
-        """[m, E, 2] positions -> [m, E, 4] states: agents at rest, passive entities on drift-free orbits."""
+    def coasting_states(self, pos: torch.Tensor) -> torch.Tensor:
+        """[m, E, 2] positions -> [m, E, 4] states: agents at rest, passive (coasting) entities on
+        drift-free relative orbits (x' = 0, y' = -2 n c x), the others at rest."""
         vel = torch.zeros_like(pos)
-        if self._passive is not None:  # drift-free relative orbits: x' = 0, y' = -2 n c x
+        if self._passive is not None:
             vel[:, self._passive, 1] = -2.0 * self.mean_motion * self.c_j2 * pos[:, self._passive, 0]
         return torch.cat([pos, vel], -1)
 
-    def _sample_crossing(self, m: int, work: torch.dtype) -> torch.Tensor:
-        """[m, E, 2] positions (CPU, dtype ``work``) of the two-satellite crossing scenario
-        (spacemarl/envs/scenarios.py)."""
-        cfg, L = self.cfg, self.units.length_km
-        starts, goals = crossing_points(m, self._rng, work, torch.device("cpu"), L)
-        k = self.n_obstacles
-        obstacles = sample_separated(m, k, cfg.target_spawn_km / L, torch.zeros(k, k), self._rng, work,
-                                     fixed=torch.cat([starts, goals], 1),
-                                     fixed_separation=cfg.agent_separation_km / L)
-        return torch.cat([starts, goals, obstacles], 1)
+    @property
+    def rng(self) -> torch.Generator:
+        """The env's one (CPU) random generator: resets and observation noise."""
+        return self._rng
 
     def _contact_accel_t(self) -> torch.Tensor:
         """MPE soft contact force on each agent from agents and obstacles, [N, 2, B] (mass 1).
@@ -395,12 +388,11 @@ class SatelliteEnv(EnvBase):
     def _observe(self) -> tuple[dict, torch.Tensor]:
         """The agents' observation tensors of the current state, and their true goal distances [B, N]."""
         if self._fused is not None:
-            agents, goal_dist, _ = self._fused.observe(self._formation_goals(), self._noise(), False)
+            agents, goal_dist, _ = self._fused.observe(self._update_goals(), self._noise(), False)
             return agents, goal_dist
         n, e, b, st = self.n_agents, self.n_entities, self.batch_size[0], self.state_t
         pos_t = st[:, :2]
-        goal_f = self._formation_goals()
-        goal_t = (self._goal_pos if goal_f is None else goal_f).permute(1, 2, 0)
+        goal_t = self._update_goals().permute(1, 2, 0)
         rel_t, self.dist_t = self._pairwise_t()
         gd = goal_t - pos_t[:n]
         goal_dist = (gd[:, 0] * gd[:, 0] + gd[:, 1] * gd[:, 1]).sqrt_().T
@@ -443,46 +435,35 @@ class SatelliteEnv(EnvBase):
 
     @property
     def goal_pos(self) -> torch.Tensor:
-        """Each agent's current goal [B, N, 2] in core units: a live view that changes as the env
-        steps (clone it to keep a snapshot)."""
-        return self._goal_pos
+        """Each agent's current goal [B, N, 2] in core units (from the task file, as of the last
+        observation; where the landmarks are the goals, a live view of them): clone it to keep a
+        snapshot."""
+        return self._goals[0]
 
-    def _reward(self, d: torch.Tensor, at_goal: torch.Tensor, n_coll: torch.Tensor,
-                action: torch.Tensor) -> torch.Tensor:
-        """Per-agent reward [B, N] from goal distances ``d``, collisions and this step's ``action``
-        [B, N] (SPEC 3; SPEC 6 fuel price per non-null action)."""
-        cfg = self.cfg
-        if cfg.task == "rendezvous":
-            bonus = torch.full_like(d, cfg.goal_bonus)
-            if cfg.reward_variant != "repeated":
-                first = at_goal & (self.acc[..., M.REACHED] == 0)
-                later = 0.1 * cfg.goal_bonus if cfg.reward_variant == "piecewise" else 0.0
-                bonus = torch.where(first, cfg.goal_bonus, later)
-            r = torch.where(at_goal, bonus, -d)
-        else:
-            shaped = d.mean(-1, keepdim=True).clamp(max=cfg.distance_clip_km / self.units.length_km)
-            r = -shaped.expand_as(d)
-        r = r - cfg.collision_penalty * n_coll
-        if cfg.fuel_per_burn:
-            r = r - cfg.fuel_per_burn * (action > 0).to(r.dtype)
-        return r
-
-    def _accumulate(self, action, old_pos_t, at_goal, contact_t, n_coll, reward) -> None:
-        """Add this step to the per-agent episode accumulators (one fused add over all channels)."""
-        dt, n = self.dtype, self.n_agents
-        arrived = (at_goal & (self.acc[..., M.REACHED] == 0)).to(dt)
+    def _accumulate(self, action: torch.Tensor, old_pos_t: torch.Tensor, goal_dist: torch.Tensor,
+                    contact_t: torch.Tensor, n_coll: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Add this step's geometry and arrivals to the per-agent episode accumulators (one fused add);
+        returns at_goal and first (at the goal for the first time this episode), [B, N] bool."""
+        dt, n, acc = self.dtype, self.n_agents, self.acc
+        at_goal = goal_dist < self.goal_radius
+        first = at_goal & (acc[..., M.REACHED] == 0)
+        t = self.t.unsqueeze(-1).to(dt)
         new_contacts = (contact_t & ~self._prev_contact.permute(1, 2, 0)).sum(1).T.to(dt)
         self._prev_contact.copy_(contact_t.permute(2, 0, 1))
         moved = self.state_t[:n, :2] - old_pos_t
         step_len = (moved[:, 0] * moved[:, 0] + moved[:, 1] * moved[:, 1]).sqrt_().T
         edge_t = self.edge_t if self.cfg.info_mode == "graph" else (self.dist_t > 0) & (self.dist_t < self.rho)
-        channels = [None] * M.N_CHANNELS
-        channels[M.REACHED], channels[M.FIRST_ARRIVAL] = arrived, arrived * self.t.unsqueeze(-1).to(dt)
+        channels = [None] * M.N_ADDITIVE_BACKEND_CHANNELS
         channels[M.COLL_STEPS], channels[M.COLL_EVENTS] = n_coll, new_contacts
         channels[M.BURNS], channels[M.DISTANCE] = (action > 0).to(dt), step_len
-        channels[M.REWARD], channels[M.CONNECTED] = reward, edge_t.any(1).T.to(dt)
-        self.acc.add_(torch.stack(channels, -1))
+        channels[M.CONNECTED] = edge_t.any(1).T.to(dt)
+        channels[M.REACHED] = first.to(dt)
+        channels[M.FIRST_ARRIVAL] = channels[M.REACHED] * t
+        self._acc[:M.N_ADDITIVE_BACKEND_CHANNELS].add_(torch.stack(channels))
+        away = acc[..., M.LAST_AWAY]
+        away.copy_(torch.where(at_goal, away, t))
         self.comm_edges.add_((edge_t & self._agent_agent).sum((0, 1)).to(dt))
+        return at_goal, first
 
     def _restart_trajectory(self) -> None:
         """World 0's recorded episode restarts at its current positions."""

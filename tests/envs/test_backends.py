@@ -3,9 +3,9 @@
 Both draw their resets from the one sampler and the env's one generator, so from the same seed they
 start from the same state (bit for bit), see the same actions and noise draws, and every output
 (observations, graph, rewards, done flags, episode metrics, reset outputs included) and the
-internal accumulators must agree over whole episodes: to 1e-10 in float64 (every dynamics x task x
-info_mode and the reward/noise/motion variants) and to float32 rounding in float32 (the same grid),
-with not one contact, goal or edge decision flipped.
+internal accumulators must agree over whole episodes: to 1e-10 in float64 (every registered task x
+every dynamics model it allows x info_mode, and the reward/noise/motion variants) and to float32
+rounding in float32 (the same grid), with not one contact, goal or edge decision flipped.
 """
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ import torch
 
 from spacemarl.envs import make_env
 from spacemarl.envs import metrics as M
-from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS
+from spacemarl.envs.config import DYNAMICS, INFO_MODES
+from spacemarl.envs.tasks import get_task, task_names
 from spacemarl.envs.sampling import sample_separated
 from spacemarl.errors import ConfigError
 
@@ -96,13 +97,17 @@ def _run_episodes(episodes: int = 2, dtype=F64, **kw) -> tuple[torch.Tensor, tor
     return td_f["episode_metrics"], td_r["episode_metrics"], compared, flips
 
 
+# every registered task (spacemarl/envs/tasks/) with every dynamics model it allows and every info mode
+GRID = [(d, t, i) for d, t, i in itertools.product(DYNAMICS, task_names(), INFO_MODES)
+        if get_task(t).dynamics is None or d in get_task(t).dynamics]
+
+
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
-@pytest.mark.parametrize("dynamics,task,info_mode",
-                         list(itertools.product(DYNAMICS, TASKS, INFO_MODES)))
+@pytest.mark.parametrize("dynamics,task,info_mode", GRID)
 def test_backends_agree(dynamics, task, info_mode, dtype):
     fused, ref, steps, flips = _run_episodes(dtype=dtype, dynamics=dynamics, task=task, info_mode=info_mode,
                                              n_agents=3, n_obstacles=2)
-    assert steps == 2 * (25 if task == "rendezvous" else 30)
+    assert steps == 2 * get_task(task).episode_length
     torch.testing.assert_close(fused, ref, **TOLERANCE[dtype])
     assert sum(flips.values()) == 0, f"flipped decisions: {flips}"
     assert bool((fused[:, 0] >= 0).all() & (fused[:, 0] <= 1).all())  # success rate is a fraction

@@ -5,10 +5,13 @@ import torch
 from torchrl.envs.utils import check_env_specs
 
 from spacemarl.envs import make_env
-from spacemarl.envs.config import DYNAMICS, INFO_MODES, TASKS
+from spacemarl.envs.config import DYNAMICS, INFO_MODES
+from spacemarl.envs.tasks import get_task, task_names
 
 
-@pytest.mark.parametrize("dynamics,task,info_mode", list(itertools.product(DYNAMICS, TASKS, INFO_MODES)))
+@pytest.mark.parametrize("dynamics,task,info_mode", [
+    (d, t, i) for d, t, i in itertools.product(DYNAMICS, task_names(), INFO_MODES)
+    if get_task(t).dynamics is None or d in get_task(t).dynamics])
 def test_check_env_specs(dynamics, task, info_mode):
     env = make_env(dynamics, task, n_agents=3, n_obstacles=2, num_envs=4, info_mode=info_mode, seed=1)
     check_env_specs(env, seed=1)

@@ -1,7 +1,7 @@
 # @package _global_
 # Thesis Table 3.5 (value of sharing goals): SpaceMARL from scratch on cw with 2 satellites whose
 # straight start-to-goal paths have equal length and cross midway (env.scenario=crossing,
-# spacemarl/envs/scenarios.py; trained and evaluated on that scenario family, no obstacles).
+# spacemarl/envs/tasks/rendezvous.py; trained and evaluated on that scenario family, no obstacles).
 # Goal sharing on and off; both are evaluated on the same fixed, seeded set of
 # budget.eval_episodes (100 at quick|thesis) scenarios (eval_seed), one row per scenario in
 # eval_episodes.json, from which the report computes the four improvement metrics of
