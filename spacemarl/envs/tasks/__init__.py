@@ -51,6 +51,7 @@ BUILTIN_TASKS = (
     "rendezvous",
     "cluster",
     "trailing",
+    "station_keeping",
 )
 for _file in BUILTIN_TASKS:
     register_task(import_module(f"{__name__}.{_file}").TASK)
