@@ -57,8 +57,29 @@ class TensorBoardLogger:
         self.writer.close()
 
 
+def sweep_cell(run_dir: Path) -> dict[str, str]:
+    """W&B config keys that place a run in its table sweep (``spacemarl.report.wandb_report`` filters and
+    groups by them): ``sweep_dir`` (absolute), ``cell`` (the job's overrides that name its cell, without
+    the seed) and ``phase`` (``pretrain`` for the ground pre-training of a transfer run, else ``train``).
+    Empty outside a Hydra multirun job."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        if not HydraConfig.initialized() or str(HydraConfig.get().mode) != "RunMode.MULTIRUN":
+            return {}
+        hc = HydraConfig.get()
+    except Exception:  # noqa: BLE001 - not in Hydra
+        return {}
+    from spacemarl.report.collect import SEED_KEY, cell_key
+    cell = ",".join(f"{k}={v}" for k, v in cell_key([str(o) for o in hc.overrides.task]) if k != SEED_KEY)
+    return {"sweep_dir": str(Path(str(hc.sweep.dir)).resolve()), "cell": cell or "(default)",
+            "phase": "pretrain" if run_dir.name == "pretrain" else "train"}
+
+
 class WandbLogger:
-    """W&B: offline unless an account is configured (or ``logger.wandb_mode=online``)."""
+    """W&B: offline unless an account is configured (or ``logger.wandb_mode=online``).
+
+    The run is named after its job directory and its config carries :func:`sweep_cell`'s keys.
+    """
 
     def __init__(self, run_dir: Path, resume_step: int | None, config: dict, project: str, group: str, mode: str):
         import wandb
@@ -70,8 +91,10 @@ class WandbLogger:
         run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(6)
         atomic_write_text(id_file, run_id)
         self.resume_step = resume_step
-        self.run = wandb.init(project=project, group=group, config=config, dir=str(run_dir), mode=mode,
-                              id=run_id, resume="allow", reinit="finish_previous")
+        meta = sweep_cell(run_dir)
+        name = f"{run_dir.parent.name}/pretrain" if meta.get("phase") == "pretrain" else run_dir.name
+        self.run = wandb.init(project=project, group=group, config={**config, **meta}, dir=str(run_dir), mode=mode,
+                              id=run_id, resume="allow", reinit="finish_previous", name=name if meta else None)
 
     def log(self, row: dict[str, Any]) -> None:
         self.run.log({k: v for k, v in row.items() if isinstance(v, (int, float))}, step=int(row["iteration"]))
