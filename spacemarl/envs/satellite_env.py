@@ -187,7 +187,8 @@ class SatelliteEnv(EnvBase):
     # Attributes that are views of other tensors. Pickling copies each view into a storage of its
     # own (deepcopy would not, but goes through the same hooks), so they are left out of the pickled
     # state and made again from their bases.
-    _VIEWS = ("_node_type", "_traj_rows", "_world0_pos", "_landmark_pos", "_agent_pos", "_goals", "acc")
+    _VIEWS = ("_node_type", "_traj_rows", "_world0_pos", "_landmark_pos", "_agent_pos", "_goals", "acc",
+              "_reward_acc")
 
     def _make_views(self) -> None:
         b, n, e = self.batch_size[0], self.n_agents, self.n_entities
@@ -195,6 +196,7 @@ class SatelliteEnv(EnvBase):
         self._traj_rows = self._traj.unbind(0)  # views made once: recording is then a single copy
         self._world0_pos = self._state[0, :, :2]
         self.acc = self._acc.permute(1, 2, 0)
+        self._reward_acc = self._acc[M.REWARD]
         self._landmark_pos, self._agent_pos = self._state[:, n:n + self.n_landmarks, :2], self._state[:, :n, :2]
         if not hasattr(self, "_goals"):  # unpickled: goals again from the state
             self._goals = [self.task.goals(self._landmark_pos, self._agent_pos)]
@@ -296,7 +298,7 @@ class SatelliteEnv(EnvBase):
         self._fused.advance(action)
         self.t.add_(1)  # in place: assigning attributes of an nn.Module is slow
         agents, goal_dist, sc = self._fused.observe(self._update_goals(), self._noise(), True, action)
-        reward = self._score(Step(goal_dist, sc.at_goal, sc.first, sc.contacts, action, self.t.unsqueeze(-1)))
+        reward = self._score(Step(goal_dist, sc.at_goal, sc.first, sc.contacts, action, self.t))
         return agents, reward, sc.at_goal, sc.done, sc.n_done > 0
 
     def _update_goals(self) -> torch.Tensor:
@@ -309,7 +311,7 @@ class SatelliteEnv(EnvBase):
         """The one reward code of both backends: the task file's reward of ``step``, added to the
         reward accumulator and shared as env.reward_sharing says: [B, N, 1]."""
         reward = self.task.reward(step)
-        self.acc[..., M.REWARD].add_(reward)
+        self._reward_acc.add_(reward)
         if self.cfg.reward_sharing == "team":  # (a product with ones: torch's sum over a short last dim is slow)
             return torch.outer(torch.mv(reward, self._ones_n), self._ones_n).unsqueeze(-1)
         return reward.unsqueeze(-1).contiguous()
@@ -337,7 +339,7 @@ class SatelliteEnv(EnvBase):
         contact_t = (self.dist_t < self.collision_dist) & self._collide_mask
         n_coll = contact_t.sum(1).T.to(self.dtype)
         at_goal, first = self._accumulate(action, old_pos_t, goal_dist, contact_t, n_coll)
-        reward = self._score(Step(goal_dist, at_goal, first, n_coll, action, self.t.unsqueeze(-1)))
+        reward = self._score(Step(goal_dist, at_goal, first, n_coll, action, self.t))
         return agents, reward, at_goal
 
     # ------------------------------------------------------------------ mechanics

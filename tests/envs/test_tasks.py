@@ -138,5 +138,5 @@ def test_both_backends_take_reward_goals_and_success_from_the_task_file(monkeypa
 
 def test_step_exposes_burns():
     s = Step(torch.zeros(1, 3), torch.zeros(1, 3, dtype=torch.bool), torch.zeros(1, 3, dtype=torch.bool),
-             torch.zeros(1, 3), torch.tensor([[0, 2, 4]]), torch.ones(1, 1, dtype=torch.long))
+             torch.zeros(1, 3), torch.tensor([[0, 2, 4]]), torch.ones(1, dtype=torch.long))
     assert s.burned.tolist() == [[False, True, True]]

@@ -41,7 +41,7 @@ class Step(NamedTuple):
     first: torch.Tensor  # bool: at_goal for the first time this episode
     collisions: torch.Tensor  # contacts with other agents and obstacles (float)
     action: torch.Tensor  # long: the action taken
-    t: torch.Tensor  # [B, 1] long: steps taken in the episode, this one included
+    t: torch.Tensor  # [B] long: steps taken in the episode, this one included
 
     @property
     def burned(self) -> torch.Tensor:

@@ -35,6 +35,7 @@ class Rendezvous(Task):
     episode_length = 25
     team = {"n_agents": 3, "n_obstacles": 3}
     scenarios = ("random", "crossing")
+    _bonus: torch.Tensor | None = None
 
     @classmethod
     def n_landmarks(cls, n_agents: int) -> int:
@@ -56,7 +57,9 @@ class Rendezvous(Task):
         """+goal_bonus (per env.reward_variant) while within the goal radius, else -d(i, goal_i)."""
         bonus_value, variant = self.cfg.goal_bonus, self.cfg.reward_variant
         if variant == "repeated":
-            bonus = torch.full_like(s.goal_dist, bonus_value)
+            if self._bonus is None or self._bonus.shape != s.goal_dist.shape:
+                self._bonus = torch.full_like(s.goal_dist, bonus_value)  # made once: this runs every step
+            bonus = self._bonus
         else:
             later = 0.1 * bonus_value if variant == "piecewise" else 0.0
             bonus = torch.full_like(s.goal_dist, later).masked_fill_(s.first, bonus_value)
