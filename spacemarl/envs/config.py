@@ -42,7 +42,7 @@ class EnvConfig:
     dt_s: float = 30.0
     length_unit_km: float = 1.0
     time_unit_s: float = 300.0
-    episode_length: int = 0  # 0: the task's own (rendezvous 25, formations 30)
+    episode_length: int = 0  # 0: the task file's episode_length (rendezvous 25, formations 30)
     # Reset distribution: random (SPEC 1) or one the task file offers (rendezvous: crossing).
     scenario: str = "random"
     agent_spawn_km: float = 1.0  # agents U(-a, a)^2

@@ -79,6 +79,8 @@ class Task:
         """Constraints on ``cfg`` beyond the generic ones; raise ConfigError naming key, value, valid."""
 
     def __init__(self, env: SatelliteEnv) -> None:
+        """Constants of ``env``'s task, built while the env is: its cfg, units, entity counts, dtype,
+        device and linear step (``env.linear``) are set; subclasses add their own after super()."""
         cfg, L = env.cfg, env.units.length_km
         self.cfg, self.n, self.length_km = cfg, env.n_agents, L
         self.dtype, self.device = env.dtype, env.device
