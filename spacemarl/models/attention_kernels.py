@@ -12,7 +12,8 @@ view ``gv[r]``, world ``g = gv[r] // V``) and head c:
 
 which is what :meth:`GraphEncoder._attend` builds from ~10 tensor ops over the dense
 [G, V, R, h, E] score tensor. The kernels visit only the edges and keep every intermediate in
-registers. Rows must be sorted by view (the multi-threaded backward splits work at view
+registers; ``alpha`` (kept for the backward) holds a row's weights in the order of its sources
+(entries past a row's edge count are unset). Rows must be sorted by view (the multi-threaded backward splits work at view
 boundaries, so no two threads add into the same source row).
 """
 from __future__ import annotations
@@ -41,7 +42,10 @@ def available() -> bool:
 
 
 if nb is not None:
-    _jit = njit_cached(nogil=True)
+    # Summation order may change (reassoc: vectorised dot products) and a*b+c may fuse (contract); no
+    # assumption about infinities or NaN is made, so the masked softmax keeps its semantics.
+    _FAST = {"reassoc", "contract", "nsz"}
+    _jit = njit_cached(nogil=True, fastmath=_FAST)
 
     @_jit
     def _forward_rows(lo, hi, qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha):
@@ -55,9 +59,6 @@ if nb is not None:
             g, k = gv // views, row_k[r]
             for c in range(out.shape[1]):
                 out[r, c] = 0.0
-            for c in range(heads):
-                for j in range(n_src):
-                    alpha[r, c, j] = 0.0
             cnt = 0
             for j in range(n_src):
                 if mask[g, k, j]:
@@ -73,20 +74,19 @@ if nb is not None:
                     s = qe[r, c] * dist[g, k, j]
                     for f in range(hid):
                         s += qk[r, c, f] * x[p, f]
-                    alpha[r, c, j] = s
+                    alpha[r, c, i] = s
                     m = max(m, s)
                 tot = 0.0
                 for i in range(cnt):
-                    j = src[i]
-                    e = math.exp(alpha[r, c, j] - m)
-                    alpha[r, c, j] = e
+                    e = math.exp(alpha[r, c, i] - m)
+                    alpha[r, c, i] = e
                     tot += e
                 inv = 1.0 / tot
                 ad = 0.0
                 for i in range(cnt):
                     j, p = src[i], rows[i]
-                    a = alpha[r, c, j] * inv
-                    alpha[r, c, j] = a
+                    a = alpha[r, c, i] * inv
+                    alpha[r, c, i] = a
                     ad += a * dist[g, k, j]
                     for f in range(hid):
                         out[r, c * hid + f] += a * x[p, f]
@@ -123,11 +123,11 @@ if nb is not None:
                     for f in range(hid):
                         v += gout[r, c * hid + f] * x[p, f]
                     da[i] = v
-                    dot += alpha[r, c, j] * v
+                    dot += alpha[r, c, i] * v
                 g_qe = 0.0
                 for i in range(cnt):
                     j, p = src[i], rows[i]
-                    a = alpha[r, c, j]
+                    a = alpha[r, c, i]
                     ds = a * (da[i] - dot)
                     g_qe += ds * dist[g, k, j]
                     for f in range(hid):
@@ -139,7 +139,7 @@ if nb is not None:
     def forward_serial(qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha):
         _forward_rows(0, qk.shape[0], qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha)
 
-    @njit_cached(nogil=True, parallel=True)
+    @njit_cached(nogil=True, parallel=True, fastmath=_FAST)
     def forward_parallel(qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha, bounds):
         for c in nb.prange(bounds.shape[0] - 1):
             _forward_rows(bounds[c], bounds[c + 1], qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha)
@@ -148,7 +148,7 @@ if nb is not None:
     def backward_serial(gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha, gqk, gqe, gx):
         _backward_rows(0, qk.shape[0], gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha, gqk, gqe, gx)
 
-    @njit_cached(nogil=True, parallel=True)
+    @njit_cached(nogil=True, parallel=True, fastmath=_FAST)
     def backward_parallel(gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha, gqk, gqe, gx, bounds):
         for c in nb.prange(bounds.shape[0] - 1):
             _backward_rows(bounds[c], bounds[c + 1], gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha,

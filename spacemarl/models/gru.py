@@ -6,11 +6,70 @@
 differs in how the work is laid out: the input projection of all T steps is one matrix product,
 each step does one recurrent product (the cell loop under autograd does two forward and four
 backward products per step), and the weight gradients are one product each over all steps.
+The backward's per-step arithmetic (gate derivatives, resets, holds) is one fused numba pass
+where numba is available (a dozen tensor ops otherwise).
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
+
+try:
+    import numba as nb
+
+    from spacemarl.utils.jit import njit_cached
+except ImportError:  # pragma: no cover - numba is a dependency; the torch ops remain
+    nb = None
+
+# Rows per step from which the backward's per-step pass runs multi-threaded; its work items.
+PARALLEL_MIN_ROWS = 2048
+CHUNKS = 16
+
+if nb is not None:
+    @njit_cached(nogil=True)
+    def _backward_rows(lo, hi, d_prev, keep_prev, g, act, rz, n, h_in, ghn, dgi, dgh, d_in):
+        """Gate derivatives of one step for rows lo..hi-1: d_prev [M, H] (gradient into the next step's h_in)
+        * keep_prev [M] + g [M, H] (gradient of this step's output) -> dgi, dgh [M, 3H] and d_in [M, H]
+        (this step's h_in, before the recurrent product). act [M] (empty: every row active)."""
+        hid = h_in.shape[1]
+        has_act = act.shape[0] > 0
+        one, zero = rz.dtype.type(1.0), rz.dtype.type(0.0)  # arithmetic in the arrays' precision
+        for m in range(lo, hi):
+            kp = keep_prev[m]
+            live = one if (not has_act) or act[m] else zero
+            for c in range(hid):
+                dh = d_prev[m, c] * kp + g[m, c]
+                d_new = dh * live  # a held step passes its gradient straight to h_in
+                r, z, nn = rz[m, c], rz[m, hid + c], n[m, c]
+                dn_pre = d_new * (one - z) * (one - nn * nn)
+                dz_pre = d_new * (h_in[m, c] - nn) * z * (one - z)
+                dr_pre = dn_pre * ghn[m, c] * r * (one - r)
+                dgi[m, c] = dr_pre
+                dgi[m, hid + c] = dz_pre
+                dgi[m, 2 * hid + c] = dn_pre
+                dgh[m, c] = dr_pre
+                dgh[m, hid + c] = dz_pre
+                dgh[m, 2 * hid + c] = dn_pre * r
+                d_in[m, c] = (dh - d_new) + d_new * z
+
+    @njit_cached(nogil=True)
+    def _backward_step(d_prev, keep_prev, g, act, rz, n, h_in, ghn, dgi, dgh, d_in):
+        _backward_rows(0, h_in.shape[0], d_prev, keep_prev, g, act, rz, n, h_in, ghn, dgi, dgh, d_in)
+
+    @njit_cached(nogil=True, parallel=True)
+    def _backward_step_parallel(d_prev, keep_prev, g, act, rz, n, h_in, ghn, dgi, dgh, d_in):
+        rows = h_in.shape[0]
+        chunk = (rows + CHUNKS - 1) // CHUNKS
+        for c in nb.prange(CHUNKS):
+            _backward_rows(c * chunk, min(rows, (c + 1) * chunk), d_prev, keep_prev, g, act, rz, n, h_in, ghn, dgi,
+                           dgh, d_in)
+
+
+def _lock():
+    # numba's default (workqueue) pool must not run two parallel kernels at once: share the env's lock.
+    from spacemarl.envs.fused import _PARALLEL_LOCK
+    return _PARALLEL_LOCK
 
 
 class _GRUSequence(torch.autograd.Function):
@@ -51,10 +110,55 @@ class _GRUSequence(torch.autograd.Function):
         g = gout.transpose(0, 1)  # [T, M, H]
         dgi = xt.new_empty(t, m, 3 * hid)
         dgh = xt.new_empty(t, m, 3 * hid)
-        dh = xt.new_zeros(m, hid)
+        if nb is not None and xt.device.type == "cpu" and xt.dtype in (torch.float32, torch.float64):
+            dh = _GRUSequence._backward_fused(g.contiguous(), keep, act, rz_all, n_all, h_in_all, ghn_all, w_hh,
+                                              dgi, dgh)
+        else:
+            dh = _GRUSequence._backward_ops(g, keep, act, ctx.has_active, rz_all, n_all, h_in_all, ghn_all, w_hh,
+                                            dgi, dgh)
+        dgi2, dgh2 = dgi.view(t * m, -1), dgh.view(t * m, -1)
+        dx = (dgi2 @ w_ih).view(t, m, -1).transpose(0, 1) if ctx.needs_input_grad[0] else None
+        dw_ih = (xt.view(t * m, -1).t() @ dgi2).t()
+        dw_hh = (h_in_all.view(t * m, -1).t() @ dgh2).t()
+        return dx, dh, None, None, dw_ih, dw_hh, dgi2.sum(0), dgh2.sum(0)
+
+    @staticmethod
+    def _backward_fused(g: Tensor, keep: Tensor, act: Tensor | None, rz_all: Tensor, n_all: Tensor,
+                        h_in_all: Tensor, ghn_all: Tensor, w_hh: Tensor, dgi: Tensor, dgh: Tensor) -> Tensor:
+        """The recurrence of the backward with the per-step arithmetic in :func:`_backward_step`; returns dh0."""
+        t, m, hid = h_in_all.shape
+        keep_np = keep.view(t, m).numpy()
+        act_np = act.view(t, m).numpy() if act is not None else np.zeros((t, 0), dtype=np.bool_)
+        d_in = torch.zeros(m, hid, dtype=g.dtype)
+        ones = np.ones(m, dtype=keep_np.dtype)
+        threads = torch.get_num_threads()
+        parallel = threads > 1 and m >= PARALLEL_MIN_ROWS
+        if parallel:
+            nb.set_num_threads(min(threads, nb.config.NUMBA_NUM_THREADS))
+        step = _backward_step_parallel if parallel else _backward_step
+        for s in range(t - 1, -1, -1):
+            d_prev = d_in
+            d_in = torch.empty_like(d_prev)
+            args = (d_prev.numpy(), keep_np[s + 1] if s + 1 < t else ones, g[s].numpy(), act_np[s], rz_all[s].numpy(),
+                    n_all[s].numpy(), h_in_all[s].numpy(), ghn_all[s].numpy(), dgi[s].numpy(), dgh[s].numpy(),
+                    d_in.numpy())
+            if parallel:
+                with _lock():
+                    step(*args)
+            else:
+                step(*args)
+            d_in = torch.addmm(d_in, dgh[s], w_hh)
+        return d_in * keep[0]
+
+    @staticmethod
+    def _backward_ops(g: Tensor, keep: Tensor, act: Tensor | None, has_active: bool, rz_all: Tensor, n_all: Tensor,
+                      h_in_all: Tensor, ghn_all: Tensor, w_hh: Tensor, dgi: Tensor, dgh: Tensor) -> Tensor:
+        """The recurrence of the backward as tensor ops (any device, any dtype); returns dh0."""
+        t, m, hid = h_in_all.shape
+        dh = g.new_zeros(m, hid)
         for s in range(t - 1, -1, -1):
             dh = dh + g[s]
-            if ctx.has_active:
+            if has_active:
                 d_new = dh * act[s]
                 d_in = dh - d_new
             else:
@@ -72,11 +176,7 @@ class _GRUSequence(torch.autograd.Function):
             torch.mul(dn_pre, r, out=dgh[s, :, 2 * hid:])
             d_in = torch.addmm(d_in, dgh[s], w_hh)
             dh = d_in * keep[s]
-        dgi2, dgh2 = dgi.view(t * m, -1), dgh.view(t * m, -1)
-        dx = (dgi2 @ w_ih).view(t, m, -1).transpose(0, 1) if ctx.needs_input_grad[0] else None
-        dw_ih = (xt.view(t * m, -1).t() @ dgi2).t()
-        dw_hh = (h_in_all.view(t * m, -1).t() @ dgh2).t()
-        return dx, dh, None, None, dw_ih, dw_hh, dgi2.sum(0), dgh2.sum(0)
+        return dh
 
 
 def gru_sequence(cell: torch.nn.GRUCell, x: Tensor, h0: Tensor, is_init: Tensor, active: Tensor | None = None

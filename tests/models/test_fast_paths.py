@@ -102,7 +102,10 @@ def _gru_loop(cell, x, h0, init, active):
 
 
 @pytest.mark.parametrize("with_active", [False, True])
-def test_fused_gru_sequence_equals_cell_loop_with_resets_and_holds(with_active):
+@pytest.mark.parametrize("threaded", [False, True])
+def test_fused_gru_sequence_equals_cell_loop_with_resets_and_holds(with_active, threaded, monkeypatch):
+    from spacemarl.models import gru
+    torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
     cell = torch.nn.GRUCell(8, 16)
     m, t = 12, 9
@@ -112,14 +115,19 @@ def test_fused_gru_sequence_equals_cell_loop_with_resets_and_holds(with_active):
     active = (torch.rand(m, t, generator=g) < 0.6) if with_active else None
     w = torch.randn(m, t, 16, generator=g)
     leaves = [x, h0, *cell.parameters()]
-    results = []
-    for fn in (_gru_loop, lambda *a: gru_sequence(*a)):
-        out = fn(cell, x, h0, init, active)
-        grads = torch.autograd.grad((out * w).sum() + out[:, -1].square().sum(), leaves)
-        results.append((out, grads))
+    results, threads = [], torch.get_num_threads()
+    if threaded:  # the backward's multi-threaded per-step pass
+        monkeypatch.setattr(gru, "PARALLEL_MIN_ROWS", 1)
+        torch.set_num_threads(2)
+    try:
+        for fn in (_gru_loop, gru_sequence):
+            out = fn(cell, x, h0, init, active)
+            grads = torch.autograd.grad((out * w).sum() + out[:, -1].square().sum(), leaves)
+            results.append((out, grads))
+    finally:
+        torch.set_num_threads(threads)
     torch.testing.assert_close(results[1][0], results[0][0])
-    for a, b in zip(results[1][1], results[0][1]):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    _close_grads(list(results[1][1]), list(results[0][1]))  # summation order differs: relative to each scale
 
 
 def test_recurrent_mlp_fused_sequence_switch():
