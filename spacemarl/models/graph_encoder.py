@@ -22,6 +22,7 @@ The encoder returns, for each agent i, the embedding of node i in its own view g
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -155,7 +156,7 @@ class GraphEncoder(nn.Module):
         own = torch.arange(n, device=x.device)
         return torch.relu(self._dense_readout(self.convs[-1], x, edge_mask, dist, own))
 
-    def _fused_weights(self, conv: TransformerConv) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    def _fused_weights(self, conv: TransformerConv) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """TransformerConv weights folded for the dense path (h heads, H inputs, C outputs).
 
         score_h(i, j) = q_h(x_i) . (k_h(x_j) + d_ij w_h) / sqrt(C), q_h = Wq_h x + bq_h, k_h = Wk_h x + bk_h.
@@ -164,7 +165,21 @@ class GraphEncoder(nn.Module):
         so the head-mean of sum_j a_ihj (Wv_h x_j + bv_h + d_ij w_h) is one linear map of
         (sum_j a_ihj x_j, sum_j a_ihj, sum_j a_ihj d_ij); the root term ``lin_skip`` joins it.
         Returns (query weight [h*H + h, H], query bias [h*H + h], out weight [C, H + h*H + 2h], out bias [C]).
+        Without autograd (rollouts, evaluation) the fast path keeps the result until a parameter of ``conv``
+        changes (its storage or version counter).
         """
+        if not torch.is_grad_enabled() and self.attention != "torch":
+            key = tuple((p.data_ptr(), p._version) for p in conv.parameters())
+            cached = getattr(conv, "_spacemarl_folded", None)
+            if cached is not None and cached[0] == key:
+                return cached[1]
+            folded = self._fold(conv)
+            conv._spacemarl_folded = (key, folded)
+            return folded
+        return self._fold(conv)
+
+    def _fold(self, conv: TransformerConv) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The computation of :meth:`_fused_weights`."""
         h, c = self.heads, conv.out_channels
         scale = 1.0 / math.sqrt(c)
         wq = conv.lin_query.weight.view(h, c, -1)  # [h, C, H]
@@ -234,45 +249,97 @@ class GraphEncoder(nn.Module):
             needs.insert(0, needs[0] | reach)
         return needs
 
+    def plan(self, edge_mask: Tensor, n: int) -> "CompactPlan":
+        """The compact path's index bookkeeping for the world graph ``edge_mask`` [G, N, E] (bool); it
+        depends on nothing else (not on features or weights). The last plan is kept and reused while the
+        graph is the same (compared by value: the epochs of an update, the actor and the critic)."""
+        cached = _PLAN_CACHE.get("last")
+        if cached is not None and cached.fits(edge_mask, self.n_layers):
+            return cached
+        plan = CompactPlan.build(self._needed(edge_mask, n), edge_mask, self.n_layers)
+        _PLAN_CACHE["last"] = plan
+        return plan
+
     def _forward_compact(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor
                          ) -> Tensor:
         """[G, V=N, E, F] -> [G, N, hidden], computing only the nodes that are read (module docstring)."""
         g, v, e, f = node_features.shape
-        dev = node_features.device
-        needs = self._needed(edge_mask, v)
+        plan = self.plan(edge_mask, v)
         dist = edge_dist.to(node_features.dtype)
-        p = needs[0].reshape(-1).nonzero().squeeze(1)  # kept nodes, as flat indices gv * E + j (sorted)
+        p = plan.nodes
         x = self.node_input(node_features.reshape(-1, f)[p], node_type.reshape(-1)[p], thin=True)  # [P, H]
-        slot = torch.full((g * v * e,), -1, dtype=torch.long, device=dev)
-        slot[p] = torch.arange(p.shape[0], device=dev)
-        for level, conv in enumerate(self.convs[:-1], start=1):
-            p_next = needs[level].reshape(-1).nonzero().squeeze(1)
-            x = torch.relu(self._compact_update(conv, x, slot, slot[p_next], p_next // e, p_next % e, edge_mask, dist,
-                                                v))
-            slot = torch.full((g * v * e,), -1, dtype=torch.long, device=dev)
-            slot[p_next] = torch.arange(p_next.shape[0], device=dev)
-        gv = torch.arange(g * v, device=dev)
-        own = gv % v
-        out = self._compact_update(self.convs[-1], x, slot, slot[gv * e + own], gv, own, edge_mask, dist, v)
-        return torch.relu(out).view(g, v, -1)
+        for conv, level in zip(self.convs, plan.levels):
+            x = self._compact_update(conv, x, level, edge_mask, dist, v)
+            x = torch.relu(x)
+        return x.view(g, v, -1)
 
-    def _compact_update(self, conv: TransformerConv, x: Tensor, slot: Tensor, rows: Tensor, row_gv: Tensor,
-                        row_j: Tensor, edge_mask: Tensor, dist: Tensor, views: int) -> Tensor:
-        """TransformerConv update of the nodes ``row_j`` of views ``row_gv`` (held in rows ``rows`` of x [P, H]);
-        agents attend over their in-neighbours, other nodes keep their root term. Returns [len(rows), C]."""
+    def _compact_update(self, conv: TransformerConv, x: Tensor, level: "CompactLevel", edge_mask: Tensor,
+                        dist: Tensor, views: int) -> Tensor:
+        """TransformerConv update of the nodes of ``level`` (held in rows ``level.rows`` of x [P, H]); agents
+        attend over their in-neighbours, other nodes keep their root term. Returns [len(level.rows), C]."""
         q_w, q_b, o_w, _ = self._fused_weights(conv)
         h, hid = self.heads, x.shape[-1]
-        x_rows = x[rows]
+        x_rows = x[level.rows]
         out = conv.lin_skip(x_rows)  # root term (o_w[:, :H], o_b)
-        agent = (row_j < views).nonzero().squeeze(1)
-        all_agents = agent.shape[0] == rows.shape[0]
-        if agent.shape[0] == 0:
+        if level.n_agents == 0:
             return out
-        xq = x_rows if all_agents else x_rows[agent]
+        xq = x_rows if level.agent is None else x_rows[level.agent]
         qk = torch.nn.functional.linear(xq, q_w[:h * hid], q_b[:h * hid]).view(-1, h, hid)
         qe = torch.nn.functional.linear(xq, q_w[h * hid:], q_b[h * hid:])
-        feats = attention_kernels.masked_attention(qk, qe, x, slot.view(-1, edge_mask.shape[-1]),
-                                                   row_gv if all_agents else row_gv[agent],
-                                                   row_j if all_agents else row_j[agent], edge_mask, dist, views)
+        feats = attention_kernels.masked_attention(qk, qe, x, level.slot, level.row_gv, level.row_k, edge_mask, dist,
+                                                   views)
         att = torch.nn.functional.linear(feats, o_w[:, hid:])
-        return out + att if all_agents else out.index_add(0, agent, att)
+        return out + att if level.agent is None else out.index_add(0, level.agent, att)
+
+
+class CompactLevel(NamedTuple):
+    """One TransformerConv update of the compact path: the nodes it updates and where its inputs are."""
+
+    rows: Tensor  # [R] the updated nodes' rows in the input x
+    agent: Tensor | None  # positions (in rows) of the agents among them; None: all are agents
+    n_agents: int
+    row_gv: Tensor  # [A] view of each updated agent
+    row_k: Tensor  # [A] node index of each updated agent (= its agent index)
+    slot: Tensor  # [G*V, E] row in the input x of node j of view gv (-1: not held)
+
+
+class CompactPlan(NamedTuple):
+    """Index bookkeeping of :meth:`GraphEncoder._forward_compact` for one world graph."""
+
+    edge_mask: Tensor  # the graph it was built for (compared by value for reuse)
+    n_layers: int
+    nodes: Tensor  # [P0] flat indices gv * E + j of the nodes the embedding layer computes
+    levels: tuple[CompactLevel, ...]  # one per TransformerConv, the last the readout (node v of view v)
+
+    def fits(self, edge_mask: Tensor, n_layers: int) -> bool:
+        m = self.edge_mask
+        return (n_layers == self.n_layers and m.shape == edge_mask.shape and m.device == edge_mask.device
+                and bool(torch.equal(m, edge_mask)))
+
+    @staticmethod
+    def build(needs: list[Tensor], edge_mask: Tensor, n_layers: int) -> "CompactPlan":
+        g, v, e = needs[0].shape
+        dev = edge_mask.device
+        held = needs[0].reshape(-1).nonzero().squeeze(1)
+        levels = []
+        for level in range(1, n_layers + 1):
+            slot = torch.full((g * v * e,), -1, dtype=torch.long, device=dev)
+            slot[held] = torch.arange(held.shape[0], device=dev)
+            if level < n_layers:
+                upd = needs[level].reshape(-1).nonzero().squeeze(1)
+            else:  # the readout: node v of view v
+                gv = torch.arange(g * v, device=dev)
+                upd = gv * e + gv % v
+            gv, j = upd // e, upd % e
+            is_agent = j < v
+            n_agents = int(is_agent.sum())
+            agent = None if n_agents == upd.shape[0] else is_agent.nonzero().squeeze(1)
+            levels.append(CompactLevel(rows=slot[upd], agent=agent, n_agents=n_agents,
+                                       row_gv=gv if agent is None else gv[agent],
+                                       row_k=j if agent is None else j[agent], slot=slot.view(g * v, e)))
+            held = upd
+        return CompactPlan(edge_mask.clone(), n_layers, needs[0].reshape(-1).nonzero().squeeze(1), tuple(levels))
+
+
+# The last plan built (one entry: an update's epochs and its actor and critic share one graph).
+_PLAN_CACHE: dict[str, CompactPlan] = {}

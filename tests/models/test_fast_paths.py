@@ -191,3 +191,22 @@ def test_set_fast_paths_switches_every_network():
     assert critic.encoder.attention == "auto" and critic.core.fused_sequence and critic.dedupe
     with pytest.raises(ValueError, match="attention"):
         actor.encoder.attention = "sparse"
+
+
+def test_caches_follow_the_graph_and_the_weights():
+    """The compact plan is reused only for an equal graph, the folded weights only for unchanged parameters."""
+    agents = rollout(graph_env(n_agents=4, radius_km=0.6, num_envs=6), steps=3)["agents"]
+    first, second = graph_args(agents[:, 0]), graph_args(agents[:, 3])  # same shapes, other graphs
+    assert not torch.equal(first[2], second[2])
+    encs = _encoders(2)
+    fused, ref = encs["fused"], encs["torch"]
+    with torch.no_grad():
+        for args in (first, second, first):
+            torch.testing.assert_close(fused(*args), ref(*args))
+        for enc in (fused, ref):  # an optimiser-like in-place update of every parameter
+            for p in enc.parameters():
+                p.mul_(1.1)
+        torch.testing.assert_close(fused(*first), ref(*first))
+        fused.load_state_dict(encs["pyg"].state_dict())
+        ref.load_state_dict(encs["pyg"].state_dict())
+        torch.testing.assert_close(fused(*first), ref(*first))
