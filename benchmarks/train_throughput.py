@@ -105,13 +105,25 @@ def measure_collectors(algorithm: str, n_agents: int, iterations: int, epochs: i
                 iterations * exs[c].frames_per_iter / upd) for c, (col, upd) in spent.items()}
 
 
+def _own_peak_rss_mb() -> float:
+    """This process's peak resident memory: VmHWM (Linux; ru_maxrss would include the forked parent's)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _peak_rss_child(args: tuple, queue) -> None:
     tune_allocator()
     algorithm, n_agents, epochs, num_envs, fast, threads = args
     if threads:
         torch.set_num_threads(threads)
     iteration(experiment(algorithm, n_agents, epochs, num_envs, fast))
-    queue.put(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    queue.put(_own_peak_rss_mb())
 
 
 def peak_rss_mb(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, threads: int) -> float:

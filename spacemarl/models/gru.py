@@ -23,7 +23,7 @@ except ImportError:  # pragma: no cover - numba is a dependency; the torch ops r
     nb = None
 
 # Rows per step from which the backward's per-step pass runs multi-threaded; its work items.
-PARALLEL_MIN_ROWS = 2048
+PARALLEL_MIN_ROWS = 1024
 CHUNKS = 16
 
 if nb is not None:
