@@ -7,6 +7,7 @@ gv (-1: not kept). :func:`masked_attention` then computes, for every query row r
 view ``gv[r]``, world ``g = gv[r] // V``) and head c:
 
     s_j = qk[r, c] . x[slot[gv, j]] + qe[r, c] * dist[g, k, j]      over the j with mask[g, k, j]
+    (q[r] = (qk[r, 0], ..., qk[r, h-1], qe[r, 0], ..., qe[r, h-1]))
     a = softmax_j(s)  (all zero for a row without edges: PyG's empty softmax)
     out[r] = (sum_j a_j x_j per head [h*H], sum_j a_j per head [h], sum_j a_j dist_j per head [h])
 
@@ -48,8 +49,9 @@ if nb is not None:
     _jit = njit_cached(nogil=True, fastmath=_FAST)
 
     @_jit
-    def _forward_rows(lo, hi, qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha):
-        heads, hid = qk.shape[1], qk.shape[2]
+    def _forward_rows(lo, hi, q, heads, x, slot, row_gv, row_k, mask, dist, views, out, alpha):
+        hid = x.shape[1]
+        qe0 = heads * hid  # q[r] = (query-key part per head [h*H], edge part per head [h])
         n_src = mask.shape[2]
         base_sum, base_d = heads * hid, heads * hid + heads
         src = np.empty(n_src, dtype=np.int64)  # the row's sources j and their rows in x
@@ -71,9 +73,9 @@ if nb is not None:
                 m = -np.inf
                 for i in range(cnt):
                     j, p = src[i], rows[i]
-                    s = qe[r, c] * dist[g, k, j]
+                    s = q[r, qe0 + c] * dist[g, k, j]
                     for f in range(hid):
-                        s += qk[r, c, f] * x[p, f]
+                        s += q[r, c * hid + f] * x[p, f]
                     alpha[r, c, i] = s
                     m = max(m, s)
                 tot = 0.0
@@ -94,8 +96,9 @@ if nb is not None:
                 out[r, base_d + c] = ad
 
     @_jit
-    def _backward_rows(lo, hi, gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha, gqk, gqe, gx):
-        heads, hid = qk.shape[1], qk.shape[2]
+    def _backward_rows(lo, hi, gout, q, heads, x, slot, row_gv, row_k, mask, dist, views, alpha, gq, gx):
+        hid = x.shape[1]
+        qe0 = heads * hid
         n_src = mask.shape[2]
         base_d = heads * hid + heads
         da = np.empty(n_src, dtype=np.float64)
@@ -104,10 +107,8 @@ if nb is not None:
         for r in range(lo, hi):
             gv = row_gv[r]
             g, k = gv // views, row_k[r]
-            for c in range(heads):
-                gqe[r, c] = 0.0
-                for f in range(hid):
-                    gqk[r, c, f] = 0.0
+            for c in range(gq.shape[1]):
+                gq[r, c] = 0.0
             cnt = 0
             for j in range(n_src):
                 if mask[g, k, j]:
@@ -131,28 +132,28 @@ if nb is not None:
                     ds = a * (da[i] - dot)
                     g_qe += ds * dist[g, k, j]
                     for f in range(hid):
-                        gqk[r, c, f] += ds * x[p, f]
-                        gx[p, f] += a * gout[r, c * hid + f] + ds * qk[r, c, f]
-                gqe[r, c] = g_qe
+                        gq[r, c * hid + f] += ds * x[p, f]
+                        gx[p, f] += a * gout[r, c * hid + f] + ds * q[r, c * hid + f]
+                gq[r, qe0 + c] = g_qe
 
     @_jit
-    def forward_serial(qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha):
-        _forward_rows(0, qk.shape[0], qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha)
+    def forward_serial(q, heads, x, slot, row_gv, row_k, mask, dist, views, out, alpha):
+        _forward_rows(0, q.shape[0], q, heads, x, slot, row_gv, row_k, mask, dist, views, out, alpha)
 
     @njit_cached(nogil=True, parallel=True, fastmath=_FAST)
-    def forward_parallel(qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha, bounds):
+    def forward_parallel(q, heads, x, slot, row_gv, row_k, mask, dist, views, out, alpha, bounds):
         for c in nb.prange(bounds.shape[0] - 1):
-            _forward_rows(bounds[c], bounds[c + 1], qk, qe, x, slot, row_gv, row_k, mask, dist, views, out, alpha)
+            _forward_rows(bounds[c], bounds[c + 1], q, heads, x, slot, row_gv, row_k, mask, dist, views, out, alpha)
 
     @_jit
-    def backward_serial(gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha, gqk, gqe, gx):
-        _backward_rows(0, qk.shape[0], gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha, gqk, gqe, gx)
+    def backward_serial(gout, q, heads, x, slot, row_gv, row_k, mask, dist, views, alpha, gq, gx):
+        _backward_rows(0, q.shape[0], gout, q, heads, x, slot, row_gv, row_k, mask, dist, views, alpha, gq, gx)
 
     @njit_cached(nogil=True, parallel=True, fastmath=_FAST)
-    def backward_parallel(gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha, gqk, gqe, gx, bounds):
+    def backward_parallel(gout, q, heads, x, slot, row_gv, row_k, mask, dist, views, alpha, gq, gx, bounds):
         for c in nb.prange(bounds.shape[0] - 1):
-            _backward_rows(bounds[c], bounds[c + 1], gout, qk, x, slot, row_gv, row_k, mask, dist, views, alpha,
-                           gqk, gqe, gx)
+            _backward_rows(bounds[c], bounds[c + 1], gout, q, heads, x, slot, row_gv, row_k, mask, dist, views, alpha,
+                           gq, gx)
 
 
 def _bounds(row_gv: torch.Tensor) -> np.ndarray | None:
@@ -174,39 +175,38 @@ def _lock():
 
 class _MaskedAttention(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, qk: torch.Tensor, qe: torch.Tensor, x: torch.Tensor, slot: torch.Tensor, row_gv: torch.Tensor,
+    def forward(ctx, q: torch.Tensor, heads: int, x: torch.Tensor, slot: torch.Tensor, row_gv: torch.Tensor,
                 row_k: torch.Tensor, mask: torch.Tensor, dist: torch.Tensor, views: int) -> torch.Tensor:
-        r, h, hid = qk.shape
-        qk, qe, x = (t.detach().contiguous() for t in (qk, qe, x))
-        out = qk.new_empty(r, h * hid + 2 * h)
-        alpha = qk.new_empty(r, h, mask.shape[-1])
+        r, hid = q.shape[0], x.shape[1]
+        q, x = q.detach().contiguous(), x.detach().contiguous()
+        out = q.new_empty(r, heads * hid + 2 * heads)
+        alpha = q.new_empty(r, heads, mask.shape[-1])
         bounds = _bounds(row_gv)
-        args = (qk.numpy(), qe.numpy(), x.numpy(), slot.numpy(), row_gv.numpy(), row_k.numpy(), mask.numpy(),
-                dist.numpy(), views, out.numpy(), alpha.numpy())
+        args = (q.numpy(), heads, x.numpy(), slot.numpy(), row_gv.numpy(), row_k.numpy(), mask.numpy(), dist.numpy(),
+                views, out.numpy(), alpha.numpy())
         if bounds is None:
             forward_serial(*args)
         else:
             with _lock():
                 forward_parallel(*args, bounds)
-        ctx.save_for_backward(qk, x, slot, row_gv, row_k, mask, dist, alpha)
-        ctx.views = views
+        ctx.save_for_backward(q, x, slot, row_gv, row_k, mask, dist, alpha)
+        ctx.heads, ctx.views, ctx.bounds = heads, views, bounds
         return out
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, gout: torch.Tensor):
-        qk, x, slot, row_gv, row_k, mask, dist, alpha = ctx.saved_tensors
+        q, x, slot, row_gv, row_k, mask, dist, alpha = ctx.saved_tensors
         gout = gout.contiguous()
-        gqk, gqe, gx = torch.empty_like(qk), qk.new_empty(qk.shape[:2]), torch.zeros_like(x)
-        bounds = _bounds(row_gv)
-        args = (gout.numpy(), qk.numpy(), x.numpy(), slot.numpy(), row_gv.numpy(), row_k.numpy(), mask.numpy(),
-                dist.numpy(), ctx.views, alpha.numpy(), gqk.numpy(), gqe.numpy(), gx.numpy())
-        if bounds is None:
+        gq, gx = torch.empty_like(q), torch.zeros_like(x)
+        args = (gout.numpy(), q.numpy(), ctx.heads, x.numpy(), slot.numpy(), row_gv.numpy(), row_k.numpy(),
+                mask.numpy(), dist.numpy(), ctx.views, alpha.numpy(), gq.numpy(), gx.numpy())
+        if ctx.bounds is None:
             backward_serial(*args)
         else:
             with _lock():
-                backward_parallel(*args, bounds)
-        return gqk, gqe, gx, None, None, None, None, None, None
+                backward_parallel(*args, ctx.bounds)
+        return gq, None, gx, None, None, None, None, None, None
 
 
 def supports(*tensors: torch.Tensor) -> bool:
@@ -218,13 +218,14 @@ def supports(*tensors: torch.Tensor) -> bool:
         dtypes <= {torch.float32, torch.float64}
 
 
-def masked_attention(qk: torch.Tensor, qe: torch.Tensor, x: torch.Tensor, slot: torch.Tensor, row_gv: torch.Tensor,
+def masked_attention(q: torch.Tensor, heads: int, x: torch.Tensor, slot: torch.Tensor, row_gv: torch.Tensor,
                      row_k: torch.Tensor, mask: torch.Tensor, dist: torch.Tensor, views: int) -> torch.Tensor:
-    """Fused masked attention over compact rows (module docstring); differentiable in ``qk``, ``qe``, ``x``.
+    """Fused masked attention over compact rows (module docstring); differentiable in ``q`` and ``x``.
 
-    qk [R, h, H], qe [R, h] (query rows, sorted by view ``row_gv`` [R] int64, destination node
-    ``row_k`` [R] int64); x [P, H] the kept source nodes, slot [G*V, E] int64 their rows; mask [G, N, E]
-    bool and dist [G, N, E] the world graph (edge j -> k). Returns [R, h*H + 2h].
+    q [R, h*H + h]: per query row the query-key vectors of the h heads, then their edge coefficients
+    (rows sorted by view ``row_gv`` [R] int64, destination node ``row_k`` [R] int64); x [P, H] the
+    kept source nodes, slot [G*V, E] int64 their rows; mask [G, N, E] bool and dist [G, N, E] the
+    world graph (edge j -> k). Returns [R, h*H + 2h].
     """
-    return _MaskedAttention.apply(qk, qe, x, slot.contiguous(), row_gv.contiguous(), row_k.contiguous(),
-                                  mask.to(torch.bool).contiguous(), dist.to(qk.dtype).contiguous(), views)
+    return _MaskedAttention.apply(q, heads, x, slot.contiguous(), row_gv.contiguous(), row_k.contiguous(),
+                                  mask.to(torch.bool).contiguous(), dist.to(q.dtype).contiguous(), views)

@@ -284,9 +284,8 @@ class GraphEncoder(nn.Module):
         if level.n_agents == 0:
             return out
         xq = x_rows if level.agent is None else x_rows[level.agent]
-        qk = torch.nn.functional.linear(xq, q_w[:h * hid], q_b[:h * hid]).view(-1, h, hid)
-        qe = torch.nn.functional.linear(xq, q_w[h * hid:], q_b[h * hid:])
-        feats = attention_kernels.masked_attention(qk, qe, x, level.slot, level.row_gv, level.row_k, edge_mask, dist,
+        q = torch.nn.functional.linear(xq, q_w, q_b)  # [A, h*H + h]
+        feats = attention_kernels.masked_attention(q, h, x, level.slot, level.row_gv, level.row_k, edge_mask, dist,
                                                    views)
         att = torch.nn.functional.linear(feats, o_w[:, hid:])
         return out + att if level.agent is None else out.index_add(0, level.agent, att)
