@@ -10,6 +10,22 @@ from tests.models.helpers import encoder_pair, graph_args, graph_env, rollout
 TOL = 1e-5
 
 
+@pytest.fixture(autouse=True, params=["torch", "fused"])
+def dense_attention(request, monkeypatch):
+    """Every comparison runs for both implementations of the dense backend (see GraphEncoder.attention)."""
+    import sys
+
+    from tests.models import helpers
+
+    def pair(seed: int = 0, **kw):
+        dense, ref = helpers.encoder_pair(seed, **kw)
+        dense.attention = request.param
+        return dense, ref
+
+    monkeypatch.setattr(sys.modules[__name__], "encoder_pair", pair)
+    return request.param
+
+
 def _max_diff(agents, **kw) -> float:
     dense, ref = encoder_pair(**kw)
     a, b = dense(*graph_args(agents)), ref(*graph_args(agents))
