@@ -6,6 +6,8 @@ networks, new: the fast paths) and times them side by side in one process: after
 iteration each, the iterations alternate old, new, old, new, ... so both see the same machine
 load. Prints env steps/s end to end and split into collection and update, and the speed-up.
 ``--rss`` also runs each path alone in a fresh process and prints its peak resident memory.
+On a host shared with other jobs, OpenMP's spin-waiting makes multi-threaded timings erratic
+(measured: 10x slower and varying); ``OMP_WAIT_POLICY=PASSIVE`` or ``--threads 1`` keep them stable.
 ``--collectors direct process`` adds a table of the new path collected by each ``collector.backend``
 (``process`` / ``ray`` with ``--workers`` TorchRL worker envs of num_envs / workers worlds each).
 
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import resource
 import tempfile
 import time
@@ -155,8 +158,9 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     paths = ["old", "new"] if args.path == "both" else [args.path]
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, worlds {args.num_envs}, PPO epochs "
-          f"{args.epochs}, rollout 2 episodes/iteration, {args.iterations} timed iterations per path (alternating)")
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()} (OMP_WAIT_POLICY="
+          f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}), worlds {args.num_envs}, PPO epochs {args.epochs}, rollout "
+          f"2 episodes/iteration, {args.iterations} timed iterations per path (alternating)")
     head = f"{'algorithm':<11}{'N':>3}{'path':>6}{'end-to-end steps/s':>20}{'collect steps/s':>17}{'update steps/s':>16}"
     print(head + ("    speed-up" if len(paths) == 2 else "") + ("   peak RSS MB" if args.rss else ""), flush=True)
     for algorithm in args.algorithms:

@@ -267,7 +267,10 @@ class GraphEncoder(nn.Module):
         plan = self.plan(edge_mask, v)
         dist = edge_dist.to(node_features.dtype)
         p = plan.nodes
-        x = self.node_input(node_features.reshape(-1, f)[p], node_type.reshape(-1)[p], thin=True)  # [P, H]
+        # index_select, not x[idx]: its backward is index_add (advanced indexing's, an accumulating index_put,
+        # is several times slower on 2 threads)
+        x = self.node_input(node_features.reshape(-1, f).index_select(0, p), node_type.reshape(-1).index_select(0, p),
+                            thin=True)  # [P, H]
         for conv, level in zip(self.convs, plan.levels):
             x = self._compact_update(conv, x, level, edge_mask, dist, v)
             x = torch.relu(x)
@@ -279,11 +282,11 @@ class GraphEncoder(nn.Module):
         attend over their in-neighbours, other nodes keep their root term. Returns [len(level.rows), C]."""
         q_w, q_b, o_w, _ = self._fused_weights(conv)
         h, hid = self.heads, x.shape[-1]
-        x_rows = x[level.rows]
+        x_rows = x.index_select(0, level.rows)
         out = conv.lin_skip(x_rows)  # root term (o_w[:, :H], o_b)
         if level.n_agents == 0:
             return out
-        xq = x_rows if level.agent is None else x_rows[level.agent]
+        xq = x_rows if level.agent is None else x_rows.index_select(0, level.agent)
         q = torch.nn.functional.linear(xq, q_w, q_b)  # [A, h*H + h]
         feats = attention_kernels.masked_attention(q, h, x, level.slot, level.row_gv, level.row_k, edge_mask, dist,
                                                    views)

@@ -118,8 +118,8 @@ class _GRUSequence(torch.autograd.Function):
                                             dgi, dgh)
         dgi2, dgh2 = dgi.view(t * m, -1), dgh.view(t * m, -1)
         dx = (dgi2 @ w_ih).view(t, m, -1).transpose(0, 1) if ctx.needs_input_grad[0] else None
-        dw_ih = (xt.view(t * m, -1).t() @ dgi2).t()
-        dw_hh = (h_in_all.view(t * m, -1).t() @ dgh2).t()
+        dw_ih = dgi2.t() @ xt.view(t * m, -1)
+        dw_hh = dgh2.t() @ h_in_all.view(t * m, -1)
         return dx, dh, None, None, dw_ih, dw_hh, dgi2.sum(0), dgh2.sum(0)
 
     @staticmethod
