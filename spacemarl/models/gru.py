@@ -3,11 +3,11 @@
 :func:`gru_sequence` equals the loop of :class:`torch.nn.GRUCell` steps that
 :meth:`spacemarl.models.actor_critic.RecurrentMLP.forward_sequence` runs (state reset to zero at
 ``is_init`` steps, carried over unchanged at steps that are not ``active``), to float rounding. It
-differs in how the work is laid out: the input projection of all T steps is one matrix product,
-each step does one recurrent product (the cell loop under autograd does two forward and four
-backward products per step), and the weight gradients are one product each over all steps.
-The backward's per-step arithmetic (gate derivatives, resets, holds) is one fused numba pass
-where numba is available (a dozen tensor ops otherwise).
+differs in how the work is laid out: one autograd node instead of ~15 per step, buffers written in
+place, and in the backward the per-step arithmetic (gate derivatives, resets, holds) in one fused
+numba pass, threaded over rows (a dozen tensor ops where numba cannot run). The matrix products
+run per step on that step's rows, which stay in cache (measured faster on 1-2 cores than one
+product over all T steps), and accumulate the weight gradients in place.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ except ImportError:  # pragma: no cover - numba is a dependency; the torch ops r
     nb = None
 
 # Rows per step from which the backward's per-step pass runs multi-threaded; its work items.
-PARALLEL_MIN_ROWS = 1024
+PARALLEL_MIN_ROWS = 256
 CHUNKS = 16
 
 if nb is not None:
@@ -79,7 +79,8 @@ class _GRUSequence(torch.autograd.Function):
         m, t, _ = x.shape
         hid = h0.shape[-1]
         xt = x.detach().transpose(0, 1).contiguous()  # [T, M, in]: each step's rows contiguous
-        gi = torch.addmm(b_ih, xt.view(t * m, -1), w_ih.t()).view(t, m, 3 * hid)
+        gi = x.new_empty(m, 3 * hid)  # one step's input and recurrent projections (products per step stay in cache)
+        gh = x.new_empty(m, 3 * hid)
         keep = (~init).t().unsqueeze(-1).to(x.dtype)  # [T, M, 1]: 0 where the state resets
         act = None if active is None else active.t().unsqueeze(-1)  # [T, M, 1] bool
         h_in_all = x.new_empty(t, m, hid)
@@ -90,10 +91,11 @@ class _GRUSequence(torch.autograd.Function):
         h = h0.detach()
         for s in range(t):
             h_in = torch.mul(h, keep[s], out=h_in_all[s])
-            gh = torch.addmm(b_hh, h_in, w_hh.t())
-            rz = torch.sigmoid(torch.add(gi[s, :, :2 * hid], gh[:, :2 * hid], out=rz_all[s]), out=rz_all[s])
+            torch.addmm(b_ih, xt[s], w_ih.t(), out=gi)
+            torch.addmm(b_hh, h_in, w_hh.t(), out=gh)
+            rz = torch.sigmoid(torch.add(gi[:, :2 * hid], gh[:, :2 * hid], out=rz_all[s]), out=rz_all[s])
             ghn_all[s].copy_(gh[:, 2 * hid:])
-            n = torch.tanh(torch.addcmul(gi[s, :, 2 * hid:], rz[:, :hid], ghn_all[s], out=n_all[s]), out=n_all[s])
+            n = torch.tanh(torch.addcmul(gi[:, 2 * hid:], rz[:, :hid], ghn_all[s], out=n_all[s]), out=n_all[s])
             h_new = torch.addcmul(n, rz[:, hid:], h_in - n, out=out[s])  # n + z (h_in - n)
             if act is not None:
                 torch.where(act[s], h_new, h_in, out=out[s])
@@ -108,14 +110,13 @@ class _GRUSequence(torch.autograd.Function):
         xt, h_in_all, rz_all, n_all, ghn_all, keep, act, w_ih, w_hh = ctx.saved_tensors
         t, m, hid = h_in_all.shape
         g = gout.transpose(0, 1)  # [T, M, H]
+        if nb is not None and xt.device.type == "cpu" and xt.dtype in (torch.float32, torch.float64):
+            dx, dh, dw_ih, dw_hh, db_ih, db_hh = _GRUSequence._backward_fused(
+                g.contiguous(), xt, keep, act, rz_all, n_all, h_in_all, ghn_all, w_ih, w_hh, ctx.needs_input_grad[0])
+            return dx, dh, None, None, dw_ih, dw_hh, db_ih, db_hh
         dgi = xt.new_empty(t, m, 3 * hid)
         dgh = xt.new_empty(t, m, 3 * hid)
-        if nb is not None and xt.device.type == "cpu" and xt.dtype in (torch.float32, torch.float64):
-            dh = _GRUSequence._backward_fused(g.contiguous(), keep, act, rz_all, n_all, h_in_all, ghn_all, w_hh,
-                                              dgi, dgh)
-        else:
-            dh = _GRUSequence._backward_ops(g, keep, act, ctx.has_active, rz_all, n_all, h_in_all, ghn_all, w_hh,
-                                            dgi, dgh)
+        dh = _GRUSequence._backward_ops(g, keep, act, ctx.has_active, rz_all, n_all, h_in_all, ghn_all, w_hh, dgi, dgh)
         dgi2, dgh2 = dgi.view(t * m, -1), dgh.view(t * m, -1)
         dx = (dgi2 @ w_ih).view(t, m, -1).transpose(0, 1) if ctx.needs_input_grad[0] else None
         dw_ih = dgi2.t() @ xt.view(t * m, -1)
@@ -123,32 +124,44 @@ class _GRUSequence(torch.autograd.Function):
         return dx, dh, None, None, dw_ih, dw_hh, dgi2.sum(0), dgh2.sum(0)
 
     @staticmethod
-    def _backward_fused(g: Tensor, keep: Tensor, act: Tensor | None, rz_all: Tensor, n_all: Tensor,
-                        h_in_all: Tensor, ghn_all: Tensor, w_hh: Tensor, dgi: Tensor, dgh: Tensor) -> Tensor:
-        """The recurrence of the backward with the per-step arithmetic in :func:`_backward_step`; returns dh0."""
+    def _backward_fused(g: Tensor, xt: Tensor, keep: Tensor, act: Tensor | None, rz_all: Tensor, n_all: Tensor,
+                        h_in_all: Tensor, ghn_all: Tensor, w_ih: Tensor, w_hh: Tensor, need_dx: bool
+                        ) -> tuple[Tensor | None, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """The backward with the per-step arithmetic in :func:`_backward_step` and every product per step
+        (on one step's rows, which stay in cache); returns (dx, dh0, dW_ih, dW_hh, db_ih, db_hh)."""
         t, m, hid = h_in_all.shape
         keep_np = keep.view(t, m).numpy()
         act_np = act.view(t, m).numpy() if act is not None else np.zeros((t, 0), dtype=np.bool_)
-        d_in = torch.zeros(m, hid, dtype=g.dtype)
         ones = np.ones(m, dtype=keep_np.dtype)
         threads = torch.get_num_threads()
         parallel = threads > 1 and m >= PARALLEL_MIN_ROWS
         if parallel:
             nb.set_num_threads(min(threads, nb.config.NUMBA_NUM_THREADS))
         step = _backward_step_parallel if parallel else _backward_step
+        dgi, dgh = xt.new_empty(m, 3 * hid), xt.new_empty(m, 3 * hid)
+        dx = xt.new_empty(t, m, xt.shape[-1]) if need_dx else None
+        dw_ih, dw_hh = torch.zeros_like(w_ih), torch.zeros_like(w_hh)
+        db_ih, db_hh = xt.new_zeros(3 * hid), xt.new_zeros(3 * hid)
+        d_in = torch.zeros(m, hid, dtype=g.dtype)
         for s in range(t - 1, -1, -1):
             d_prev = d_in
             d_in = torch.empty_like(d_prev)
             args = (d_prev.numpy(), keep_np[s + 1] if s + 1 < t else ones, g[s].numpy(), act_np[s], rz_all[s].numpy(),
-                    n_all[s].numpy(), h_in_all[s].numpy(), ghn_all[s].numpy(), dgi[s].numpy(), dgh[s].numpy(),
+                    n_all[s].numpy(), h_in_all[s].numpy(), ghn_all[s].numpy(), dgi.numpy(), dgh.numpy(),
                     d_in.numpy())
             if parallel:
                 with _lock():
                     step(*args)
             else:
                 step(*args)
-            d_in = torch.addmm(d_in, dgh[s], w_hh)
-        return d_in * keep[0]
+            d_in = torch.addmm(d_in, dgh, w_hh)
+            if dx is not None:
+                torch.mm(dgi, w_ih, out=dx[s])
+            dw_ih.addmm_(dgi.t(), xt[s])
+            dw_hh.addmm_(dgh.t(), h_in_all[s])
+            db_ih += dgi.sum(0)
+            db_hh += dgh.sum(0)
+        return (None if dx is None else dx.transpose(0, 1)), d_in * keep[0], dw_ih, dw_hh, db_ih, db_hh
 
     @staticmethod
     def _backward_ops(g: Tensor, keep: Tensor, act: Tensor | None, has_active: bool, rz_all: Tensor, n_all: Tensor,
