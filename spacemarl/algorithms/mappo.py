@@ -7,7 +7,8 @@ loss over live entries only. The model comes from the ``model`` group (SPEC 5).
 
 ``fast_update`` (default) runs the same update on the fast paths: the critic pass over whole
 episodes at once, no minibatch gather when there is one minibatch (the loss is a mean, the order
-of its terms does not matter), and the networks' fast paths (:func:`spacemarl.models.set_fast_paths`).
+of its terms does not matter), Adam's batched (foreach) step, and the networks' fast paths
+(:func:`spacemarl.models.set_fast_paths`).
 Losses and gradients equal the reference path's (``fast_update=false``) to float rounding.
 """
 from __future__ import annotations
@@ -97,7 +98,8 @@ class MAPPO(Algorithm):
             self.normalizers[g] = (ValueNormalizer(per_element=a.value_norm_per_element) if a.value_normalization
                                    else IdentityNormalizer()).to(device)
         params = list(self.actors.parameters()) + list(self.critics.parameters())
-        self.optimizer = torch.optim.Adam(params, lr=a.lr, eps=a.adam_eps)
+        # foreach: the same numbers as Adam's per-parameter loop (bitwise), in a few batched ops
+        self.optimizer = torch.optim.Adam(params, lr=a.lr, eps=a.adam_eps, foreach=True if a.fast_update else None)
         self.sample_gen = torch.Generator(device=device).manual_seed(cfg.seed + 1)
         self.minibatch_gen = torch.Generator().manual_seed(cfg.seed + 2)
 
