@@ -1,0 +1,54 @@
+"""Episode replay for the off-policy learners: whole episodes in a TorchRL replay buffer.
+
+Each stored item is one episode [T] (every agent group's entries, ``is_init``, ``done``), so
+recurrent learners train on whole sequences with the hidden state reset at the episode start.
+Sampling is uniform with replacement (TorchRL's ``RandomSampler``) from the buffer's own
+generator; the oldest episodes are overwritten first (round-robin writer).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
+
+
+class EpisodeReplay:
+    """``capacity`` episodes; :meth:`sample` draws ``batch_episodes`` of them (a TensorDict [batch, T])."""
+
+    def __init__(self, capacity: int, batch_episodes: int, seed: int, device: torch.device | str = "cpu"):
+        self.generator = torch.Generator().manual_seed(seed)
+        self.capacity, self.batch_episodes = capacity, batch_episodes
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity, device=device), sampler=RandomSampler(),
+                                   batch_size=batch_episodes, generator=self.generator)
+        self._reward_moments: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def extend(self, episodes: TensorDict, groups: list[str]) -> None:
+        """Add the episodes [B, T] and refresh the per-group reward moments over the buffer's contents."""
+        self.buffer.extend(episodes)
+        stored = self.buffer[:]
+        for g in groups:
+            gd = stored.get(g)
+            r = gd.get("reward").squeeze(-1)[gd.get("valid")]
+            self._reward_moments[g] = (r.mean(), r.std() if r.numel() > 1 else torch.ones((), dtype=r.dtype))
+
+    def sample(self) -> TensorDict:
+        return self.buffer.sample()
+
+    def reward_moments(self, group: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean, std) of the valid per-agent rewards of ``group`` held in the buffer (marlbenchmark's normaliser)."""
+        return self._reward_moments[group]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"buffer": self.buffer.state_dict(), "generator": self.generator.get_state(),
+                "reward_moments": dict(self._reward_moments)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.buffer.load_state_dict(state["buffer"])
+        self.generator.set_state(state["generator"])
+        self.buffer.set_rng(self.generator)
+        self._reward_moments = dict(state["reward_moments"])
