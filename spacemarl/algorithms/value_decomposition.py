@@ -4,9 +4,11 @@ One gradient step, top to bottom (CleanRL style):
   Q_i(o_i^{1..T}, .)    GRU Q-network over whole episodes, shared by a group's agents
   Q_tot(t)              mixer of the chosen Q_i(t) (VDN: their sum; QMIX: a monotonic mix
                         conditioned on the state = every agent's observation, the global observation)
-  y(t)                  team reward(t) + gamma * (1 - done(t)) * Q_tot^target(t+1) at the next
+  y(t)                  team reward(t) + gamma * (1 - terminated(t)) * Q_tot^target(t+1) at the next
                         actions argmax_a Q_i(t+1) (double Q) or argmax of the target net
   loss                  mean over steps of (Q_tot(t) - y(t))^2        (A.2: MSE critic loss)
+The time limit is a truncation, not a termination: targets bootstrap through it (as marlbenchmark
+does); the last step of a truncated episode has no stored next observation and leaves the loss.
 The team reward is the sum over agents of the standardised per-agent rewards (SPEC 3).
 Agents that are not live (``valid & active``) at a step contribute Q = 0 to the mix.
 Mixers are TorchRL's: ``VDNMixer`` and a :class:`torchrl.modules.models.multiagent.Mixer` with
@@ -94,7 +96,8 @@ class ValueDecomposition(OffPolicyAlgorithm):
 
     def train_step(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         a = self.a
-        is_init, done = batch.get("is_init"), batch.get("done")
+        is_init = batch.get("is_init")
+        continues, has_target = self.bootstrap_masks(batch)
         chosen, nxt, team_r, states = [], [], 0.0, []
         for g in self.groups:
             gd = batch.get(g)
@@ -111,7 +114,7 @@ class ValueDecomposition(OffPolicyAlgorithm):
         q_tot = self._mix(self.online["mixer"], torch.cat(chosen, -1), state)  # [E, T]
         with torch.no_grad():
             q_next = self._mix(self.target["mixer"], torch.cat(nxt, -1), self.next_step(state))
-            y = team_r + a.gamma * (~done).to(q_tot.dtype) * q_next
-        loss = masked_mean((q_tot - y) ** 2, torch.ones_like(done))
+            y = team_r + a.gamma * continues * q_next
+        loss = masked_mean((q_tot - y) ** 2, has_target)
         grad = self.optimize(loss, self.optimizer, list(self.online.parameters()), "TD")
         return {"loss_td": loss.detach(), "q_tot": q_tot.detach().mean(), "grad_norm": grad}

@@ -168,7 +168,7 @@ class MultiCollector:
             out[g] = rec
         done = nxt.get("done").reshape(b, t)
         data = TensorDict({**out, "is_init": batch.get("is_init").reshape(b, t), "done": done,
-                           "episode_metrics": nxt.get("episode_metrics")}, batch_size=[b, t])
+                           "terminated": nxt.get("terminated").reshape(b, t), "episode_metrics": nxt.get("episode_metrics")}, batch_size=[b, t])
         if data.numel() != self.frames or not bool(done[:, -1].all()) or not bool(data["is_init"][:, 0].all()):
             raise RuntimeError(f"collector.backend: got a batch of {data.numel()} frames (expected {self.frames}) "
                                "that does not hold whole episodes starting together")

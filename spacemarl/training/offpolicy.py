@@ -56,7 +56,10 @@ class OffPolicyConfig(AlgorithmConfig):
     hard_update_interval_episodes: int = 200  # mb: --hard_update_interval_episode
     double_q: bool = True  # mb: --use_double_q
     reward_normalization: bool = True  # A.2 (mb: batch rewards standardised by the buffer's mean and std)
-    feature_normalization: bool = True  # A.2 (mb: LayerNorm on the network input)
+    # A.2 (mb: LayerNorm over the network's input features). It is scale-invariant per observation, so
+    # on our 6-value local observation it hides the distance to the goal (a test shows it); set false
+    # to keep that information.
+    feature_normalization: bool = True
 
 
 def epsilon_at(a: OffPolicyConfig, frames: int) -> float:
@@ -208,7 +211,7 @@ class OffPolicyAlgorithm(Algorithm):
                  what: str) -> torch.Tensor:
         """Backward, clip to ``max_grad_norm``, step; a non-finite loss is a clear error. Returns the grad norm."""
         if not torch.isfinite(loss):
-            raise TrainingError(f"non-finite {what} loss ({float(loss):.4g}); try a smaller algorithm.lr")
+            raise TrainingError(f"non-finite {what} loss ({float(loss.detach()):.4g}); try a smaller algorithm.lr")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         norm = nn.utils.clip_grad_norm_(params, self.a.max_grad_norm)
@@ -222,6 +225,17 @@ class OffPolicyAlgorithm(Algorithm):
             mean, std = self.buffer.reward_moments(g)
             r = (r - mean) / (std + 1e-6)
         return r
+
+    @staticmethod
+    def bootstrap_masks(batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """(continues, has_target) [E, T] for TD targets y = r + gamma * continues * Q(t+1).
+
+        ``continues`` is 0 after a termination (no future). An episode cut by the time limit
+        (done, not terminated) would bootstrap from the observation after its last step, which
+        the replay does not hold: ``has_target`` is False there and that step leaves the loss.
+        """
+        done, term = batch.get("done"), batch.get("terminated")
+        return (~term).to(torch.get_default_dtype()), ~(done & ~term)
 
     @staticmethod
     def next_step(x: torch.Tensor) -> torch.Tensor:
@@ -262,7 +276,7 @@ class OffPolicyAlgorithm(Algorithm):
     def update(self, data: TensorDict) -> dict[str, float]:
         b, t = data.batch_size
         keep = [(g, k) for g in self.groups for k in (*self.stored_obs_keys, "action", "reward", "valid", "active")]
-        self.buffer.extend(data.select(*keep, "is_init", "done"), self.groups)
+        self.buffer.extend(data.select(*keep, "is_init", "done", "terminated"), self.groups)
         self.episodes += b
         self.frames += b * t
         stats: dict[str, float] = {"epsilon": 1.0 if self._collecting_randomly else epsilon_at(self.a, self.frames - b * t),

@@ -44,11 +44,14 @@ class EpisodeReplay:
         return self._reward_moments[group]
 
     def state_dict(self) -> dict[str, Any]:
-        return {"buffer": self.buffer.state_dict(), "generator": self.generator.get_state(),
-                "reward_moments": dict(self._reward_moments)}
+        """The stored episodes (in storage order, without the unfilled slots), the writer's cursor, the generator."""
+        return {"episodes": self.buffer[:] if len(self) else None, "writer": self.buffer._writer.state_dict(),
+                "generator": self.generator.get_state(), "reward_moments": dict(self._reward_moments)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.buffer.load_state_dict(state["buffer"])
+        self.buffer.empty()
+        if state["episodes"] is not None:
+            self.buffer.extend(state["episodes"])  # a fresh writer fills slots 0..len-1 in this order
+        self.buffer._writer.load_state_dict(state["writer"])
         self.generator.set_state(state["generator"])
-        self.buffer.set_rng(self.generator)
         self._reward_moments = dict(state["reward_moments"])

@@ -14,8 +14,8 @@ def collect(env, policy: Policy, episodes: int, keys: dict[str, list[str]]) -> T
     ``keys``: per agent group, the observation entries to record. Returns a TensorDict [B, T]
     holding per group those entries, everything the policy's ``act`` returned (``action`` and
     e.g. ``sample_log_prob``, ``actor_h``), ``reward`` [.., N, 1] and the masks ``active`` and
-    ``valid`` [.., N] (all true where the env has none); plus ``is_init``, ``done`` and
-    ``episode_metrics``.
+    ``valid`` [.., N] (all true where the env has none); plus ``is_init``, ``done``, ``terminated``
+    (done for a reason other than the time limit: no bootstrap after it) and ``episode_metrics``.
     """
     b = env.batch_size[0]
     dev = env.device
@@ -43,6 +43,7 @@ def collect(env, policy: Policy, episodes: int, keys: dict[str, list[str]]) -> T
                 rec.set("reward", nxt.get((g, "reward")))
             done = nxt.get("done").squeeze(-1)
             steps.append(TensorDict({**record, "is_init": is_init, "done": done,
+                                     "terminated": nxt.get("terminated").squeeze(-1),
                                      "episode_metrics": nxt.get("episode_metrics")}, batch_size=[b]))
             td, state, t = nxt, new_state, t + 1
             if bool(done.all()):

@@ -39,7 +39,10 @@ def test_smoke_each_algorithm(tmp_path, algorithm, model, info_mode):
 
 
 def assert_same_state(a, b, path=""):
-    """Nested dicts of tensors (state dicts, optimiser states) are bit-identical."""
+    """Nested dicts of tensors (state dicts, optimiser states, tensordicts) are bit-identical."""
+    from tensordict import TensorDictBase
+    if isinstance(a, TensorDictBase) and isinstance(b, TensorDictBase):
+        a, b = a.to_dict(), b.to_dict()
     if isinstance(a, dict):
         assert a.keys() == b.keys(), path
         for k in a:

@@ -1,0 +1,9 @@
+# @package _global_
+# method=rmaddpg: algorithm, model, information mode and ground pre-training of one thesis learner
+# (global information, complete communication: thesis Table 3.1 and line 310).
+defaults:
+  - override /algorithm: rmaddpg
+  - override /model: mlp
+  - override /info_mode: global
+
+pretrain_dynamics: ""
