@@ -87,6 +87,8 @@ class RunConfig:
     run_dir: str = "."
     # Table multiruns (conf/experiment/table*.yaml): seeds per cell (0: budget.seeds).
     seeds: int = 0
+    # +experiment=fig3_3 only: "thesis" (the figure's seven curves) or "all" (also QMIX and MATD3).
+    methods: str = ""
     # After training, also evaluate the policy with these team sizes (summary.json "eval_n_agents").
     eval_n_agents: list[int] = field(default_factory=list)
     # After training, also write per-agent / per-class metrics (summary.json "detail") and one row per
@@ -118,6 +120,11 @@ def validate(cfg: RunConfig) -> RunConfig:
     from spacemarl.training.collector import validate_collector
     validate_collector(cfg, cls.trains)
     check_range("seeds", cfg.seeds, 0)
+    if cfg.methods:
+        if cfg.experiment != "fig3_3":
+            raise ConfigError(f"methods={cfg.methods!r} is a setting of +experiment=fig3_3 only, this run is "
+                              f"experiment={cfg.experiment!r}")
+        check_choice("methods", cfg.methods, tuple(FIG3_3_METHODS))
     for m in cfg.eval_n_agents:
         check_range("eval_n_agents[]", m, 1)
     if cfg.eval_n_agents and cfg.model.name == "mlp" and cfg.env.info_mode == "global" \
@@ -157,6 +164,20 @@ def _seed_list(seeds, budget_seeds) -> str:
     return ",".join(str(i) for i in range(n))
 
 
+# +experiment=fig3_3's method sets (methods=...): the thesis figure's curves, and those plus the two
+# learners the thesis tried and left out as poor (thesis line 310).
+FIG3_3_METHODS = {"thesis": ("spacemarl", "spacemarl_transfer", "rmappo_global", "rmappo_local", "vdn", "rmaddpg",
+                             "dgn")}
+FIG3_3_METHODS["all"] = FIG3_3_METHODS["thesis"] + ("qmix", "matd3")
+
+
+def _fig3_3_methods(methods) -> str:
+    """``${spacemarl_fig3_3_methods:${methods}}`` -> "spacemarl,...": the method sweep of fig3_3."""
+    key = str(methods) or "thesis"
+    check_choice("methods", key, tuple(FIG3_3_METHODS))
+    return ",".join(FIG3_3_METHODS[key])
+
+
 def _cores() -> int:
     """CPU cores this process may use (affinity / cgroup aware where the OS says so)."""
     import os
@@ -170,6 +191,7 @@ def register_resolvers() -> None:
     from omegaconf import OmegaConf
     OmegaConf.register_new_resolver("spacemarl_seeds", _seed_list, replace=True)
     OmegaConf.register_new_resolver("spacemarl_cores", _cores, replace=True)
+    OmegaConf.register_new_resolver("spacemarl_fig3_3_methods", _fig3_3_methods, replace=True)
 
 
 def register_configs() -> None:

@@ -49,8 +49,12 @@ def dispatch(cfg: RunConfig) -> dict:
             raise ConfigError(f"entry={cfg.entry!r} is not a game experiment; valid: {', '.join(valid)}")
         print(fn(Path(cfg.run_dir)))
         return {}
+    if cfg.entry == "report.table3_1":
+        from spacemarl.report import table3_1
+        print(table3_1.write(Path(cfg.run_dir)))
+        return {}
     if cfg.entry != "train":
-        raise ConfigError(f"entry={cfg.entry!r} is not valid; choose train or game.<table>")
+        raise ConfigError(f"entry={cfg.entry!r} is not valid; choose train, report.table3_1 or game.<table>")
     from spacemarl.training.train import train
     return train(cfg)
 

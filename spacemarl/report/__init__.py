@@ -333,6 +333,8 @@ def write_report(sweep_dir: str | Path, table: str | None = None) -> dict:
         r = evaluate_entry(e, jobs)
         r.thesis = values.get(e.row, {}).get(e.column)
         results.append(r)
+    if spec.figure == "curves":  # a curve whose method this sweep did not run (e.g. fig3_3 without methods=all)
+        results = [r for r in results if r.state != "not run"]
     md = render_markdown(spec, results, jobs, sweep_dir)
     atomic_write_text(sweep_dir / "report.md", md)
     atomic_write_text(sweep_dir / "report.csv", render_csv(spec, results))

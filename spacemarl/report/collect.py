@@ -23,7 +23,7 @@ ERROR_FILE = "error.txt"
 STATUS_FILE = "status.json"
 SEED_KEY = "seed"
 # override keys (and their sub-keys) that do not identify a cell
-NON_CELL_KEYS = ("experiment", "budget", "logger", "resume", "seeds", "threads", "device", "eval_episodes")
+NON_CELL_KEYS = ("experiment", "budget", "logger", "resume", "seeds", "methods", "threads", "device", "eval_episodes")
 
 
 def override_map(overrides: list[str]) -> dict[str, str]:

@@ -249,7 +249,8 @@ def _table_a3() -> Table:
 
 
 FIG_METHODS = (("spacemarl", "SpaceMARL"), ("spacemarl_transfer", "SpaceMARL (transfer)"),
-               ("rmappo_global", "Global RMAPPO"), ("rmappo_local", "Local RMAPPO"))
+               ("rmappo_global", "Global RMAPPO"), ("rmappo_local", "Local RMAPPO"), ("vdn", "VDN"),
+               ("rmaddpg", "RMADDPG"), ("dgn", "DGN"), ("qmix", "QMIX"), ("matd3", "MATD3"))
 
 
 def _fig3_3() -> Table:

@@ -22,8 +22,8 @@ ROOT = Path(__file__).resolve().parents[2]
 FAST = ["budget.total_frames=1600", "budget.transfer_frames=800", "algorithm.ppo_epochs=2"]
 
 
-def run_table(name, sweep, *overrides, expect_rc=0):
-    cmd = [sys.executable, "-m", "spacemarl.run", f"+experiment={name}", "budget=smoke", *FAST,
+def run_table(name, sweep, *overrides, expect_rc=0, fast=tuple(FAST)):
+    cmd = [sys.executable, "-m", "spacemarl.run", f"+experiment={name}", "budget=smoke", *fast,
            f"hydra.sweep.dir={sweep}", *overrides]
     env = dict(os.environ, WANDB_MODE="offline", MPLBACKEND="Agg")
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
@@ -54,14 +54,58 @@ def job(sweep, *parts):
 
 
 def test_fig3_3_learning_curves(tmp_path):
+    """methods=all: the seven curves of the thesis figure plus QMIX and MATD3, each with a curve and a
+    final evaluation (PPO keeps its 10 epochs: algorithm.ppo_epochs is not a key of the off-policy learners)."""
+    from spacemarl.config import FIG3_3_METHODS
     sweep = tmp_path / "fig3_3"
-    run_table("fig3_3", sweep)
-    assert len(job_dirs(sweep)) == 4 and statuses(sweep) == {"ok"}
+    run_table("fig3_3", sweep, "methods=all", fast=("budget.total_frames=1600", "budget.transfer_frames=800"))
+    assert len(job_dirs(sweep)) == 9 and statuses(sweep) == {"ok"}
     from spacemarl.report.collect import collect_jobs
     jobs = collect_jobs(sweep)
+    for m in FIG3_3_METHODS["all"]:
+        x, _, _, k = learning_curves(jobs, {"method": m})
+        assert k == 1 and x, m
     x_scratch, *_ = learning_curves(jobs, {"method": "spacemarl"})
     x_transfer, _, _, k = learning_curves(jobs, {"method": "spacemarl_transfer"})
     assert k == 1 and x_transfer[0] > x_scratch[0]  # offset by the ground pre-training frames
+    columns = {r["column"] for r in report_rows(sweep)}
+    assert {"VDN", "RMADDPG", "DGN", "QMIX", "MATD3", "Global RMAPPO"} <= columns
+
+
+def test_fig3_3_method_sets_and_bad_values(tmp_path):
+    from omegaconf import OmegaConf
+
+    from spacemarl.config import FIG3_3_METHODS, register_resolvers
+    register_resolvers()
+    thesis = OmegaConf.create({"methods": "", "m": "${spacemarl_fig3_3_methods:${methods}}"})
+    assert thesis.m.split(",") == list(FIG3_3_METHODS["thesis"]) and len(FIG3_3_METHODS["thesis"]) == 7
+    bad = [sys.executable, "-m", "spacemarl.run", "+experiment=fig3_3", "budget=smoke", "methods=some",
+           f"hydra.sweep.dir={tmp_path / 'bad'}"]
+    proc = subprocess.run(bad, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "methods='some'" in proc.stdout + proc.stderr
+    elsewhere = [sys.executable, "-m", "spacemarl.run", "budget=smoke", "methods=all", f"run_dir={tmp_path / 'x'}"]
+    proc = subprocess.run(elsewhere, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "fig3_3 only" in proc.stderr
+
+
+def test_table3_1_from_the_method_configs(tmp_path):
+    """Generated from conf/method/*.yaml; every thesis row agrees, and a changed config changes the table."""
+    import shutil
+
+    from spacemarl.report import table3_1
+    proc = subprocess.run([sys.executable, "-m", "spacemarl.run", "+experiment=table3_1", f"run_dir={tmp_path}"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(tmp_path / "report.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    listed = [r for r in rows if r["thesis"]]
+    assert len(listed) == 12 and all(r["agrees"] == "true" for r in listed)  # 6 thesis rows x 2 columns
+    conf = tmp_path / "conf"
+    shutil.copytree(ROOT / "spacemarl" / "conf" / "method", conf / "method")
+    p = conf / "method" / "vdn.yaml"
+    p.write_text(p.read_text().replace("override /info_mode: global", "override /info_mode: local"))
+    vdn = {r["method"]: r for r in table3_1.rows(conf)}["vdn"]
+    assert (vdn["Information Mode"], vdn["Required Communication Between Satellites"]) == ("Local", "None")
 
 
 def test_table3_2_train_n_test_m(tmp_path):

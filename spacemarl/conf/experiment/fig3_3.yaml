@@ -1,9 +1,11 @@
 # @package _global_
 # Thesis Figure 3.3: learning curves on cw rendezvous (3 agents, 3 obstacles) of SpaceMARL from
 # scratch, SpaceMARL with transfer from ground (offset by its ground steps, as in the thesis),
-# Global RMAPPO and Local RMAPPO (other baselines join when they exist: add a `method`).
-# The report plots train/reward and train/success_rate of metrics.csv, mean ± std over seeds.
-#   python -m spacemarl.run +experiment=fig3_3 budget=quick
+# Global RMAPPO, Local RMAPPO, VDN, RMADDPG and DGN; `methods=all` adds QMIX and MATD3, which the
+# thesis tried and left out as poor (line 310). The method sets: FIG3_3_METHODS in spacemarl/config.py.
+# The report plots train/reward and train/success_rate of metrics.csv against env steps, mean ± std
+# over seeds, and prints each method's final evaluation.
+#   python -m spacemarl.run +experiment=fig3_3 budget=quick [methods=all]
 defaults:
   - table3_base
   - /method: spacemarl
@@ -16,4 +18,4 @@ env:
 hydra:
   sweeper:
     params:
-      method: spacemarl,spacemarl_transfer,rmappo_global,rmappo_local
+      method: ${spacemarl_fig3_3_methods:${methods}}
