@@ -5,9 +5,9 @@ One gradient step, top to bottom (CleanRL style; marlbenchmark/off-policy ``r_ma
   Q(t)        GRU critic over x(1..t) from a zero state at the episode start; MATD3 has two (twin critics)
   a'(t+1)     target actors' actions: argmax one-hot, or (MATD3, target policy smoothing for discrete
               actions) a hard Gumbel-softmax sample of their logits
-  y(t)        team reward(t) + gamma * (1 - done(t)) * min_k Q_k^target(t+1), the target critic's state
+  y(t)        team reward(t) + gamma * (1 - terminated(t)) * min_k Q_k^target(t+1), the target critic's state
               taken over the buffer's x(1..t) and its last step fed the next observations and a'(t+1)
-  critic      sum_k mean over steps of (Q_k(t) - y(t))^2                       (A.2: MSE critic loss)
+  critic      sum_k mean over steps with a target of (Q_k(t) - y(t))^2         (A.2: MSE critic loss)
   actor       every ``actor_update_interval`` critic steps: for each agent i, its buffer action replaced
               by the straight-through hard Gumbel-softmax sample of its actor's logits, the others' kept;
               loss = -mean over live agents and steps of Q_1; then the Polyak target update
@@ -157,7 +157,8 @@ class MADDPG(OffPolicyAlgorithm):
 
     def critic_loss(self, batch: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Sum over the critics of the mean squared TD error to the (twin-min) target y."""
-        is_init, done = batch.get("is_init"), batch.get("done")
+        is_init = batch.get("is_init")
+        continues, has_target = self.bootstrap_masks(batch)
         state, acts, lives, team_r = self._team_inputs(batch)
         x = torch.cat([state, *(a.flatten(-2) for a in acts)], -1)
         qs = [c.values(x, is_init)[0] for c in self.online["critic"]]
@@ -166,9 +167,8 @@ class MADDPG(OffPolicyAlgorithm):
             x_next = self.next_step(torch.cat([state, *(a.flatten(-2) for a in nxt)], -1))
             q_next = torch.stack([c.values_after(x_next, c.values(x, is_init)[1])
                                   for c in self.target["critic"]]).amin(0)
-            y = team_r + self.a.gamma * (~done).to(q_next.dtype) * q_next
-        ones = torch.ones_like(done)
-        loss = sum(masked_mean((q - y) ** 2, ones) for q in qs)
+            y = team_r + self.a.gamma * continues * q_next
+        loss = sum(masked_mean((q - y) ** 2, has_target) for q in qs)
         return loss, {"q": qs[0].detach().mean(), "target_q": y.mean()}
 
     @staticmethod

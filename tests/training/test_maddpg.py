@@ -128,7 +128,7 @@ def test_matd3_target_is_the_min_of_the_twin_critics(tmp_path):
     _, stats = al.critic_loss(batch)
     al.a = a
     r = batch.get(("agents", "reward")).squeeze(-1).sum(-1)
-    y = r + a.gamma * (~batch.get("done")).to(r.dtype) * -2.0
+    y = r + a.gamma * (~batch.get("terminated")).to(r.dtype) * -2.0
     assert torch.allclose(stats["target_q"], y.mean())
 
 
