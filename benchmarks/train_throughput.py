@@ -10,9 +10,13 @@ On a host shared with other jobs, OpenMP's spin-waiting makes multi-threaded tim
 (measured: 10x slower and varying); ``OMP_WAIT_POLICY=PASSIVE`` or ``--threads 1`` keep them stable.
 ``--collectors direct process`` adds a table of the new path collected by each ``collector.backend``
 (``process`` / ``ray`` with ``--workers`` TorchRL worker envs of num_envs / workers worlds each).
+The off-policy learners (vdn, qmix, rmaddpg, matd3, dgn: their method configs' networks and info
+modes, Table A.2 settings) have one path; an iteration is one episode per world plus one gradient
+step per collected episode (A.2's train interval), so their rows are comparable to MAPPO's per env step.
 
 Usage: python benchmarks/train_throughput.py [--iterations 3] [--epochs 10] [--num-envs 128]
-       [--agents 3 10] [--algorithms spacemarl rmappo] [--path both|old|new] [--threads 0] [--rss]
+       [--agents 3 10] [--algorithms spacemarl rmappo vdn qmix rmaddpg matd3 dgn] [--path both|old|new]
+       [--threads 0] [--rss]
        [--collectors direct process ray] [--workers 2]
 """
 from __future__ import annotations
@@ -34,15 +38,24 @@ from spacemarl.training.rollout import collect
 from spacemarl.utils.allocator import tune_allocator
 
 PATHS = {"old": False, "new": True}
+PPO = ("spacemarl", "rmappo")
+# Off-policy learners: (model settings, info_mode) of their conf/method/<name>.yaml.
+OFF_POLICY = {"vdn": ({}, "global"), "qmix": ({}, "global"), "rmaddpg": ({}, "global"), "matd3": ({}, "global"),
+              "dgn": ({"hidden": 128, "recurrent": False}, "graph")}
 
 
 def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, seed: int = 0,
                collector: str = "direct", workers: int = 1) -> Experiment:
     """The benchmark's training setup (SPEC 5 hyperparameters, budget defaults) on one path."""
-    model, info = ("graph", "graph") if algorithm == "spacemarl" else ("mlp", "global")
-    cfg = validate(RunConfig(env=EnvConfig(n_agents=n_agents, n_obstacles=3, info_mode=info),
-                             algorithm=MAPPOConfig(name=algorithm, ppo_epochs=epochs, fast_update=fast),
-                             model=ModelConfig(name=model), budget=BudgetConfig(num_envs=num_envs), seed=seed,
+    if algorithm in OFF_POLICY:
+        from spacemarl.algorithms import algorithm_entry
+        extra, info = OFF_POLICY[algorithm]
+        algo, model = algorithm_entry(algorithm)[1](name=algorithm), ModelConfig(name="mlp", **extra)
+    else:
+        name, info = ("graph", "graph") if algorithm == "spacemarl" else ("mlp", "global")
+        algo, model = MAPPOConfig(name=algorithm, ppo_epochs=epochs, fast_update=fast), ModelConfig(name=name)
+    cfg = validate(RunConfig(env=EnvConfig(n_agents=n_agents, n_obstacles=3, info_mode=info), algorithm=algo,
+                             model=model, budget=BudgetConfig(num_envs=num_envs), seed=seed,
                              logger=LoggerConfig(backends=[], progress_bar=False), run_dir=tempfile.mkdtemp(),
                              collector=CollectorConfig(backend=collector, workers=workers)))
     ex = Experiment(cfg)
@@ -71,7 +84,9 @@ def measure(algorithm: str, n_agents: int, iterations: int, epochs: int, num_env
             paths: list[str]) -> dict[str, tuple[float, float, float]]:
     """Per path: (end-to-end, collect, update) env steps/s over ``iterations`` alternating iterations."""
     exs = {p: experiment(algorithm, n_agents, epochs, num_envs, PATHS[p]) for p in paths}
-    for ex in exs.values():  # warm-up: kernels compile, allocator settles
+    for ex in exs.values():  # warm-up: kernels compile, allocator settles (off-policy: the random episodes)
+        while getattr(ex.algorithm, "episodes", 1) <= getattr(ex.algorithm.a, "warmup_episodes", 0):
+            iteration(ex)
         iteration(ex)
     spent = {p: [0.0, 0.0] for p in paths}
     for _ in range(iterations):
@@ -146,7 +161,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--num-envs", type=int, default=128, help="parallel worlds (budget=thesis: 128)")
     ap.add_argument("--agents", type=int, nargs="+", default=[3, 10])
-    ap.add_argument("--algorithms", nargs="+", default=["spacemarl", "rmappo"], choices=["spacemarl", "rmappo"])
+    ap.add_argument("--algorithms", nargs="+", default=list(PPO), choices=list(PPO) + list(OFF_POLICY))
     ap.add_argument("--path", default="both", choices=["both", "old", "new"])
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     ap.add_argument("--rss", action="store_true", help="also the peak memory of each path alone")
@@ -165,12 +180,13 @@ def main() -> None:
     print(head + ("    speed-up" if len(paths) == 2 else "") + ("   peak RSS MB" if args.rss else ""), flush=True)
     for algorithm in args.algorithms:
         for n in args.agents:
-            res = measure(algorithm, n, args.iterations, args.epochs, args.num_envs, paths)
-            for p in paths:
+            own = paths if algorithm in PPO else ["new"]  # the off-policy learners have one path
+            res = measure(algorithm, n, args.iterations, args.epochs, args.num_envs, own)
+            for p in own:
                 e2e, col, upd = res[p]
                 line = f"{algorithm:<11}{n:>3}{p:>6}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}"
                 if len(paths) == 2:
-                    line += f"{e2e / res['old'][0]:>11.2f}x" if p == "new" else " " * 12
+                    line += f"{e2e / res['old'][0]:>11.2f}x" if p == "new" and "old" in res else " " * 12
                 if args.rss:
                     line += f"{peak_rss_mb(algorithm, n, args.epochs, args.num_envs, PATHS[p], args.threads):>14.0f}"
                 print(line, flush=True)
