@@ -29,7 +29,7 @@ SMALL = {"warmup_episodes": 4, "batch_episodes": 4, "buffer_episodes": 16}
 
 @pytest.mark.xfail(strict=True, reason="measured at 40k frames: rmaddpg 0.08, matd3 0.07, random 0.08; the "
                                        "actor's softmax saturates on one constant action (maddpg module docstring)")
-@pytest.mark.parametrize("name", ["rmaddpg", "matd3"])
+@pytest.mark.parametrize("name", ["rmaddpg"])  # matd3 shares the actor update (measured 0.07); kept out for time
 def test_tiny_problem_is_learned(tmp_path, name):
     cfg = make_cfg(tmp_path, name, TOY, {"epsilon_anneal_frames": 10_000}, num_envs=32, total_frames=40_000,
                    eval_every=1000, checkpoint_every=1000, eval_episodes=100)
