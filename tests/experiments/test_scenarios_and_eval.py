@@ -71,11 +71,14 @@ def test_groups_and_seed_list():
         _seed_list(0, 0)
 
 
-@pytest.mark.parametrize("name,cells", [("fig3_3", 4), ("table3_2", 2), ("table3_3", 8), ("table3_4", 9),
-                                        ("table3_5", 2), ("table3_6", 10), ("table3_7", 6), ("tableA_3", 1)])
-def test_experiment_sweeps_cover_the_table_layout(name, cells):
+@pytest.mark.parametrize("name,cells,extra", [("fig3_3", 7, []), ("fig3_3", 9, ["methods=all"]), ("table3_2", 2, []),
+                                              ("table3_3", 8, []), ("table3_4", 9, []), ("table3_5", 2, []),
+                                              ("table3_6", 10, []), ("table3_7", 6, []), ("tableA_3", 1, [])])
+def test_experiment_sweeps_cover_the_table_layout(name, cells, extra):
     """Each experiment's multirun expands to cells x seeds jobs, and every printed cell of the
-    table's layout is fed by one of them (the report's selectors match the sweep's values)."""
+    table's layout is fed by one of them (the report's selectors match the sweep's values); a
+    curves table (fig3_3) may hold methods its default sweep leaves out (QMIX, MATD3 without
+    methods=all), which its report drops."""
     from hydra import compose, initialize_config_dir
 
     from spacemarl.report import matches
@@ -84,12 +87,18 @@ def test_experiment_sweeps_cover_the_table_layout(name, cells):
     from spacemarl.report.tables import TABLES
     from spacemarl.run import CONF_DIR
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[f"+experiment={name}", "budget=thesis"],
+        cfg = compose(config_name="config", overrides=[f"+experiment={name}", "budget=thesis", *extra],
                       return_hydra_config=True)
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and "joblib" in cfg.hydra.launcher._target_
     assert cfg.threads == 1 and cfg.hydra.callbacks.report._target_.endswith("ReportCallback")
     jobs = [Job(overrides=o) for o in sweep_jobs(cfg)]
     assert len(jobs) == cells * 5  # budget=thesis: 5 seeds
+    fed = 0
     for e in TABLES[name].entries:
         for sel in e.cells.values():
-            assert sum(matches(j, sel) for j in jobs) == (5 if sel or cells == 1 else len(jobs)), (e.row, e.column)
+            n = sum(matches(j, sel) for j in jobs)
+            if n == 0 and TABLES[name].figure == "curves":
+                continue
+            fed += 1
+            assert n == (5 if sel or cells == 1 else len(jobs)), (e.row, e.column)
+    assert fed >= cells
