@@ -13,7 +13,7 @@ from spacemarl.training.checkpoint import load_checkpoint
 from spacemarl.training.experiment import Experiment
 from spacemarl.training.ppo_update import TrainingError
 from spacemarl.training.train import train
-from tests.training.test_training import _rows, assert_same_state
+from tests.training.test_offpolicy import check_resume_is_exact
 
 
 def make_cfg(tmp_path, name="rmaddpg", env=None, algo=None, **budget):
@@ -55,15 +55,7 @@ def test_smoke_three_agents(tmp_path, name):
 def test_resume_continues_exactly(tmp_path, name):
     full = make_cfg(tmp_path / "full", name, EnvConfig(n_agents=2, info_mode="global"), SMALL,
                     total_frames=4 * 8 * 25, eval_every=2, checkpoint_every=2)
-    train(full)
-    part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, total_frames=2 * 8 * 25))
-    train(part)
-    train(replace(part, resume=True, budget=full.budget))
-    a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "part")
-    assert a["counters"]["iteration"] == b["counters"]["iteration"] == 4
-    assert a["algorithm"]["counters"]["updates"] > 8  # updates happened before and after the resume
-    assert_same_state(a["algorithm"], b["algorithm"])
-    assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
+    check_resume_is_exact(tmp_path, full, 2 * 8 * 25, min_updates=8)  # updates before and after the resume
 
 
 def test_nan_loss_is_a_clear_error(tmp_path):

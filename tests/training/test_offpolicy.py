@@ -3,6 +3,7 @@ NaN guard, and the pieces checked against hand computations (epsilon schedule, t
 masked attention, replay)."""
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
@@ -87,19 +88,25 @@ def test_smoke_three_agents(tmp_path, name):
     assert "loss/loss_td" in rows[-1] and math.isfinite(float(rows[-1]["loss/loss_td"]))
 
 
+def check_resume_is_exact(tmp_path, full, half_frames: int, min_updates: int = 0) -> None:
+    """Train ``full`` (4 iterations), and separately its first half then a resume: the checkpoints'
+    algorithm state (networks, targets, optimisers, replay buffer, generators) and the log rows agree bitwise."""
+    train(full)
+    part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, total_frames=half_frames))
+    train(part)
+    train(replace(part, resume=True, budget=full.budget))
+    a, b = load_checkpoint(full.run_dir), load_checkpoint(tmp_path / "part")
+    assert a["counters"]["iteration"] == b["counters"]["iteration"] == 4
+    assert a["algorithm"]["counters"]["updates"] > min_updates
+    assert_same_state(a["algorithm"], b["algorithm"])
+    assert _rows(Path(full.run_dir) / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
+
+
 @pytest.mark.parametrize("name", LEARNERS)
 def test_resume_continues_exactly(tmp_path, name):
     """Networks, targets, optimiser, replay buffer and generators bit-identical after a resume."""
     full = make_cfg(tmp_path / "full", name, total_frames=4 * 8 * 25, eval_every=2, checkpoint_every=2)
-    train(full)
-    part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, total_frames=2 * 8 * 25))
-    train(part)
-    train(replace(part, resume=True, budget=full.budget))
-    a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "part")
-    assert a["counters"]["iteration"] == b["counters"]["iteration"] == 4
-    assert a["algorithm"]["counters"]["updates"] > 0
-    assert_same_state(a["algorithm"], b["algorithm"])
-    assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
+    check_resume_is_exact(tmp_path, full, 2 * 8 * 25)
 
 
 @pytest.mark.parametrize("name", LEARNERS)
