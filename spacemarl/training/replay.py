@@ -30,7 +30,7 @@ class EpisodeReplay:
     def extend(self, episodes: TensorDict, groups: list[str]) -> None:
         """Add the episodes [B, T] and refresh the per-group reward moments over the buffer's contents."""
         self.buffer.extend(episodes)
-        stored = self.buffer[:]
+        stored = self.buffer.storage[: len(self.buffer)]  # a view: no copy of the stored observations
         for g in groups:
             gd = stored.get(g)
             r = gd.get("reward").squeeze(-1)[gd.get("valid")]
