@@ -200,6 +200,9 @@ def register_configs() -> None:
     cs.store(name="base", node=RunConfig)
     for d in DYNAMICS:  # the satellite env family, one option per dynamics model
         cs.store(group="env", name=d, node=EnvConfig(dynamics=d))
+    # the asynchronous Cooperative Navigation family (SPEC 7): env=async_satellite
+    from spacemarl.envs.async_env import AsyncEnvConfig
+    cs.store(group="env", name="async_satellite", node=AsyncEnvConfig())
     for t in task_names():
         cs.store(group="task", name=t, node={"task": t}, package="env")
     for m in INFO_MODES:

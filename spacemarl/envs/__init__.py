@@ -6,7 +6,11 @@ from spacemarl.envs.metrics import METRIC_NAMES, finished_episodes, summarise
 from spacemarl.envs.registry import build_env, env_families, register_env_family
 from spacemarl.envs.satellite_env import ENTITY_TYPES, SatelliteEnv
 
+from spacemarl.envs.async_env import AsyncEnvConfig, AsyncSatelliteEnv  # noqa: E402
+
 register_env_family("satellite", EnvConfig, SatelliteEnv)
+register_env_family("async_satellite", AsyncEnvConfig, AsyncSatelliteEnv)
 
 __all__ = ["EnvConfig", "make_env", "env_from_config", "SatelliteEnv", "to_pyg_batch", "METRIC_NAMES",
-           "ENTITY_TYPES", "finished_episodes", "summarise", "build_env", "env_families", "register_env_family"]
+           "ENTITY_TYPES", "finished_episodes", "summarise", "build_env", "env_families", "register_env_family",
+           "AsyncEnvConfig", "AsyncSatelliteEnv"]
