@@ -127,6 +127,7 @@ class AsyncSatelliteEnv(EnvBase):
             "valid": torch.ones(b, n, dtype=torch.bool, device=dev),
             "pending": torch.zeros(b, n, dtype=dtype, device=dev),  # between_decisions=accumulate
             "comm": torch.zeros(b, dtype=dtype, device=dev),  # masked agent-agent edges so far
+            "counted": torch.zeros(b, dtype=dtype, device=dev),  # of them, the current observation's
         }
         self._ones_n = torch.ones(n, dtype=dtype, device=dev)
         self.set_seed(0 if seed is None else seed)
@@ -158,6 +159,7 @@ class AsyncSatelliteEnv(EnvBase):
         edges = self._mask_graph(agents)
         if m > 0:
             s["comm"].index_add_(0, idx, edges[idx])
+            s["counted"][idx] = edges[idx]
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -193,9 +195,9 @@ class AsyncSatelliteEnv(EnvBase):
             n = self.n_agents
             comm = s["comm"] / (n * (n - 1) * self.steps_per_episode) if n > 1 else torch.zeros_like(s["comm"])
             em[:, COMM] = torch.where(done.squeeze(-1), comm, 0.0)
-            s["comm"].add_(torch.where(done.squeeze(-1), 0.0, edges))
-        else:
-            s["comm"].add_(edges)
+            edges = torch.where(done.squeeze(-1), 0.0, edges)
+        s["comm"].add_(edges)
+        s["counted"].copy_(edges)
         return out
 
     # ------------------------------------------------------------------ rules
@@ -259,6 +261,12 @@ class AsyncSatelliteEnv(EnvBase):
         return self._s["mu"]
 
     @property
+    def priority(self) -> torch.Tensor:
+        """Each world's tie order [B, N] under max_active (rank 0 first among equally long waits);
+        writable in place (hand-built scenes)."""
+        return self._s["rank"]
+
+    @property
     def state(self) -> torch.Tensor:
         return self.inner.state
 
@@ -281,8 +289,11 @@ class AsyncSatelliteEnv(EnvBase):
         """Overwrite parts of the state (km, km/s; see SatelliteEnv.set_physical_state); fresh
         observations with the current masks."""
         out = self.inner.set_physical_state(**kwargs)
+        s = self._s
         self._schedule()
-        self._mask_graph(out.get("agents"))
+        edges = self._mask_graph(out.get("agents"))
+        s["comm"].add_(edges - s["counted"])  # f_comm counts the graph of the scene, not the replaced one
+        s["counted"].copy_(edges)
         return out
 
     def render_episode(self, path: str, world: int = 0) -> str:
