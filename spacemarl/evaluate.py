@@ -47,8 +47,11 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
         ck = load_checkpoint(args["checkpoint"])
-        names = {f.name for f in fields(EnvConfig)}
-        env_cfg = EnvConfig(**{k: v for k, v in ck["config"]["env"].items() if k in names})
+        saved = ck["config"]["env"]
+        from spacemarl.envs import AsyncEnvConfig
+        config_cls = AsyncEnvConfig if "mu_max" in saved else EnvConfig  # the env family it was trained in
+        names = {f.name for f in fields(config_cls)}
+        env_cfg = config_cls(**{k: v for k, v in saved.items() if k in names})
         changes = {k: args[k] for k in ("n_agents", "n_obstacles") if k in args}
         env_cfg = replace(env_cfg, **changes).validate()
         policy, ck = load_policy(args["checkpoint"], env_cfg)
