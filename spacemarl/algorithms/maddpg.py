@@ -8,17 +8,22 @@ One gradient step, top to bottom (CleanRL style; marlbenchmark/off-policy ``r_ma
   y(t)        team reward(t) + gamma * (1 - terminated(t)) * min_k Q_k^target(t+1), the target critic's state
               taken over the buffer's x(1..t) and its last step fed the next observations and a'(t+1)
   critic      sum_k mean over steps with a target of (Q_k(t) - y(t))^2         (A.2: MSE critic loss)
-  actor       every ``actor_update_interval`` critic steps: for each agent i, its buffer action replaced
-              by the straight-through hard Gumbel-softmax sample of its actor's logits, the others' kept;
-              loss = -mean over live agents and steps of Q_1; then the Polyak target update
+  actor       every ``actor_update_interval`` critic steps: for each agent i (vectorised), the others'
+              buffer actions kept and agent i's replaced, loss = -mean over live agents and steps of Q_1;
+              then the Polyak target update. Agent i's action (``actor_gradient``):
+                expected          sum_k pi_i(k) Q_1(.., a_i = e_k, ..): the critic at each of its 5 actions,
+                                  the gradient through the actor's softmax (exact for discrete actions)
+                straight_through  Q_1 at a hard Gumbel-softmax sample, the gradient through its softmax (mb)
 The team reward is the sum over agents of the standardised per-agent rewards (SPEC 3). Actions are
 explored by a Gumbel-max sample of the actor's logits with epsilon-greedy on top (marlbenchmark).
 
-Measured limitation (tests/training/test_maddpg.py::test_tiny_problem_is_learned, xfail): on the one-agent
-ground toy neither learner beats the random policy in 40k frames. Within ~100 updates the actor's softmax
-saturates on one constant action: the critic's input gradient at a one-hot vertex favours the current action
-(~0.4) far more than the true Q differences between actions (~0.05), so the straight-through estimator
-reinforces whatever the actor already does, and Adam follows that consistent sign at full step size.
+Why ``expected`` is the default (measured, tests/training/test_maddpg.py::test_tiny_problem_is_learned;
+one-agent ground toy, seed 0, 40k frames): with marlbenchmark's straight-through estimator RMADDPG's
+greedy success stays at 0.07 (random 0.08) with or without feature LayerNorm; with ``expected`` it is
+1.00 from 28k frames (MATD3: 1.00 from 44k). The straight-through gradient is the critic's input
+gradient at a one-hot vertex: it extrapolates to inputs (a one-hot plus a little of another action)
+the critic never saw, favoured the current action (~0.4) far more than the true Q differences
+(~0.05), and the actor's softmax saturated on one constant action within ~100 updates.
 """
 from __future__ import annotations
 
@@ -31,12 +36,13 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from spacemarl.algorithms import register_algorithm
-from spacemarl.errors import ConfigError, check_range
+from spacemarl.errors import ConfigError, check_choice, check_range
 from spacemarl.models.actor_critic import AgentNet, AgentsLike
 from spacemarl.training.offpolicy import FeatureNormMLP, OffPolicyAlgorithm, OffPolicyConfig
 from spacemarl.training.ppo_update import masked_mean
 
 ALGORITHMS = ("rmaddpg", "matd3")
+ACTOR_GRADIENTS = ("straight_through", "expected")
 
 
 @dataclass
@@ -51,6 +57,11 @@ class MADDPGConfig(OffPolicyConfig):
     # discrete actions, mb: get_actions(use_target=True)); None = the algorithm's own: matd3 yes, rmaddpg no
     target_smoothing: Optional[bool] = None
     gumbel_temperature: float = 1.0  # mb: gumbel_softmax(temperature=1.0)
+    # How the actor's gradient is estimated. "straight_through" (mb): the critic's input gradient at a
+    # hard Gumbel-softmax sample. "expected": the gradient of sum_k pi(k) Q(.., a_i = k, ..), the
+    # critic evaluated at each of agent i's actions (exact for discrete actions).
+    # Not mb's default: marlbenchmark's straight-through estimator does not learn our toy (module docstring).
+    actor_gradient: str = "expected"
 
 
 def gumbel_softmax_hard(logits: torch.Tensor, generator: torch.Generator, temperature: float = 1.0) -> torch.Tensor:
@@ -102,6 +113,7 @@ class MADDPG(OffPolicyAlgorithm):
                               f"valid: {', '.join(ALGORITHMS)}")
         check_range("algorithm.actor_update_interval", a.actor_update_interval, 0)
         check_range("algorithm.gumbel_temperature", a.gumbel_temperature, 0.0, low_inclusive=False)
+        check_choice("algorithm.actor_gradient", a.actor_gradient, ACTOR_GRADIENTS)
 
     def build(self, env: Any) -> None:
         a, m = self.a, self.cfg.model
@@ -176,30 +188,47 @@ class MADDPG(OffPolicyAlgorithm):
         """x [E, T, ...] shifted one step on in time (entry t holds t-1); step 0 (the episode start) gets zeros."""
         return torch.cat([torch.zeros_like(x[:, :1]), x[:, :-1]], 1)
 
+    def _candidates(self, batch: TensorDict, g: str, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Group ``g``'s agents' candidate actions [n, K, E, T, A] for the actor loss and their weights
+        [n, K, E, T]: one straight-through sample of weight 1, or (``expected``) every action k weighted by
+        the actor's probability pi(k), through which the gradient flows."""
+        logits = self.sequence_of(self.online["actor"][g], batch.get(g), batch.get("is_init"))  # [E, T, n, A]
+        if self.a.actor_gradient == "expected":
+            n_act = logits.shape[-1]
+            eye = torch.eye(n_act, dtype=logits.dtype, device=logits.device)
+            cand = eye.view(1, n_act, 1, 1, n_act).expand(logits.shape[-2], n_act, *logits.shape[:2], n_act)
+            return cand, torch.softmax(logits, -1).permute(2, 3, 0, 1)
+        a = gumbel_softmax_hard(logits, self.explore_gen, self.a.gumbel_temperature)
+        a = a * live.unsqueeze(-1).to(a.dtype)
+        return a.permute(2, 0, 1, 3).unsqueeze(1), torch.ones_like(a[..., 0]).permute(2, 0, 1).unsqueeze(1)
+
     def actor_loss(self, batch: TensorDict) -> torch.Tensor:
-        """-mean Q_1 with each agent's action (in turn, vectorised over the N agents) from its actor."""
+        """-mean over live agents and steps of Q_1 with agent i's action (vectorised over agents) from its
+        actor and every other agent's from the buffer; the critic's state is its state over the buffer's
+        history up to t-1 (mb)."""
         is_init = batch.get("is_init")
         state, acts, lives, _ = self._team_inputs(batch)
-        pol = self._actor_actions(self.online, batch, lives, sample=True)
-        n_total = sum(self.n_agents.values())
-        eye = torch.eye(n_total, dtype=state.dtype, device=state.device)
-        blocks, start = [], 0
-        for g, buf, mine in zip(self.groups, acts, pol):
-            n = self.n_agents[g]
-            sel = eye[:, start:start + n].view(n_total, 1, 1, n, 1)  # [j, ., ., i, .]: agent j is group g's agent i
-            blocks.append((buf + sel * (mine - buf)).flatten(-2))  # [N_total, E, T, N*A]
-            start += n
-        x = torch.cat([state.expand(n_total, *state.shape), *blocks], -1)
         critic = self.online["critic"][0]
         critic.requires_grad_(False)  # the actor loss trains the actors only (mb: freeze Q-networks)
         try:
             _, states = critic.values(torch.cat([state, *(a.flatten(-2) for a in acts)], -1), is_init)
-            before = self.previous_step(states)  # history of buffer actions up to t-1 (mb)
-            q = critic.values_after(x, before.expand(n_total, *before.shape))  # [N_total, E, T]
+            before = self.previous_step(states)  # [E, T, hidden]
+            scores, live_all = [], []
+            for gi, g in enumerate(self.groups):
+                n = self.n_agents[g]
+                cand, weight = self._candidates(batch, g, lives[gi])  # [n, K, E, T, A], [n, K, E, T]
+                k = cand.shape[1]
+                sel = torch.eye(n, dtype=state.dtype, device=state.device).view(n, 1, 1, 1, n, 1)
+                mine = acts[gi] + sel * (cand.unsqueeze(-2) - acts[gi])  # [n, K, E, T, n, A]
+                blocks = [mine.flatten(-2) if h == g else acts[hi].flatten(-2).expand(n, k, *acts[hi].shape[:2], -1)
+                          for hi, h in enumerate(self.groups)]
+                x = torch.cat([state.expand(n, k, *state.shape), *blocks], -1)
+                q = critic.values_after(x, before.expand(n, k, *before.shape))  # [n, K, E, T]
+                scores.append((weight * q).sum(1))
+                live_all.append(lives[gi].movedim(-1, 0))
         finally:
             critic.requires_grad_(True)
-        live = torch.cat(lives, -1).movedim(-1, 0)  # [N_total, E, T]
-        return -masked_mean(q, live)
+        return -masked_mean(torch.cat(scores), torch.cat(live_all))
 
     def train_step(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         loss, stats = self.critic_loss(batch)

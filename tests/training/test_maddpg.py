@@ -27,16 +27,15 @@ TOY = EnvConfig(info_mode="local", dynamics="ground", n_agents=1, n_obstacles=0,
 SMALL = {"warmup_episodes": 4, "batch_episodes": 4, "buffer_episodes": 16}
 
 
-@pytest.mark.xfail(strict=True, reason="measured at 40k frames: rmaddpg 0.08, matd3 0.07, random 0.08; the "
-                                       "actor's softmax saturates on one constant action (maddpg module docstring)")
-@pytest.mark.parametrize("name", ["rmaddpg"])  # matd3 shares the actor update (measured 0.07); kept out for time
-def test_tiny_problem_is_learned(tmp_path, name):
-    cfg = make_cfg(tmp_path, name, TOY, {"epsilon_anneal_frames": 10_000}, num_envs=32, total_frames=40_000,
-                   eval_every=1000, checkpoint_every=1000, eval_episodes=100)
+@pytest.mark.parametrize("name, frames", [("rmaddpg", 36_000), ("matd3", 52_000)])  # measured: 1.00 from 28k / 44k
+def test_tiny_problem_is_learned(tmp_path, name, frames):
+    """With actor_gradient=straight_through (marlbenchmark's estimator) rmaddpg stays at 0.07 here."""
+    cfg = make_cfg(tmp_path, name, TOY, {"epsilon_anneal_frames": 10_000, "feature_normalization": False},
+                   num_envs=32, total_frames=frames, eval_every=1000, checkpoint_every=1000, eval_episodes=100)
     ev = train(cfg)["final_eval"]
+    assert ev["success_rate"] >= 0.8, ev
     rnd = train(replace(cfg, algorithm=RandomConfig(), run_dir=str(tmp_path / "r")))
     assert rnd["final_eval"]["success_rate"] < 0.3
-    assert ev["success_rate"] >= 0.8, ev
 
 
 @pytest.mark.parametrize("name", ["rmaddpg", "matd3"])
@@ -64,9 +63,9 @@ def test_nan_loss_is_a_clear_error(tmp_path):
         train(cfg)
 
 
-def _learner(tmp_path, name, env=None):
+def _learner(tmp_path, name, env=None, **algo):
     """An algorithm with a few episodes in its buffer, and one sampled batch."""
-    ex = Experiment(make_cfg(tmp_path, name, env or EnvConfig(n_agents=2, info_mode="global"), SMALL))
+    ex = Experiment(make_cfg(tmp_path, name, env or EnvConfig(n_agents=2, info_mode="global"), {**SMALL, **algo}))
     from spacemarl.training.rollout import collect
     al = ex.algorithm
     al.update(collect(ex.env, al.collection_policy(), 1, al.stored_keys))  # warm-up: stored, not trained
@@ -88,7 +87,7 @@ def test_actor_step_raises_q(tmp_path, monkeypatch):
     Q(history of buffer actions, actor's action), computed here independently of ``actor_loss``."""
     import spacemarl.algorithms.maddpg as mod
     monkeypatch.setattr(mod, "gumbel_softmax_hard", lambda logits, gen, temperature: torch.softmax(logits, -1))
-    al, batch = _learner(tmp_path, "rmaddpg", TOY)
+    al, batch = _learner(tmp_path, "rmaddpg", TOY, actor_gradient="straight_through")
     critic, is_init = al.online["critic"][0], batch.get("is_init")
 
     def mean_q():
@@ -106,6 +105,31 @@ def test_actor_step_raises_q(tmp_path, monkeypatch):
         for p, g in zip(params, grads):
             p -= 0.1 * g / norm
     assert mean_q() > before
+
+
+def test_expected_actor_loss_by_hand(tmp_path):
+    """actor_gradient=expected: -mean over live agents and steps of sum_k pi_i(k) Q(history, a_i = k, a_-i from
+    the buffer), written here as a loop over agents and actions."""
+    al, batch = _learner(tmp_path, "rmaddpg", EnvConfig(n_agents=2, info_mode="global"))
+    assert al.a.actor_gradient == "expected"
+    critic, is_init, gd = al.online["critic"][0], batch.get("is_init"), batch.get("agents")
+    with torch.no_grad():
+        obs = gd.get("observation").flatten(-2)
+        buf = torch.nn.functional.one_hot(gd.get("action"), 5).float()  # [E, T, 2, 5]
+        _, states = critic.values(torch.cat([obs, buf.flatten(-2)], -1), is_init)
+        before = al.previous_step(states)
+        pi = torch.softmax(al.sequence_of(al.online["actor"]["agents"], gd, is_init), -1)
+        total = 0.0
+        for i in range(2):
+            for k in range(5):
+                acts = buf.clone()
+                acts[..., i, :] = torch.nn.functional.one_hot(torch.tensor(k), 5).float()
+                q = critic.values_after(torch.cat([obs, acts.flatten(-2)], -1), before)
+                total = total + (pi[..., i, k] * q).mean()
+        want = -total / 2
+        got = al.actor_loss(batch)
+    assert bool(gd.get("valid").all() & gd.get("active").all())
+    assert torch.allclose(got, want, atol=1e-6), (got, want)
 
 
 def test_matd3_target_is_the_min_of_the_twin_critics(tmp_path):
