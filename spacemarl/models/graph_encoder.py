@@ -18,6 +18,19 @@ theirs for earlier layers), and the masked attention over the edges runs in the 
 give the same outputs and gradients to float rounding (tests/models/test_graph_encoder.py).
 
 The encoder returns, for each agent i, the embedding of node i in its own view graph g(i).
+
+Attention export (``forward(..., return_attention=True)``, thesis figure 4.2): also the UniMP
+attention coefficients alpha of agent i's own node in view i, one tensor per layer
+``[*, N (destination agent i), heads, E (source entity j)]``. alpha[..., i, h, j] is head h's
+softmax weight of the message from entity j to agent i: over i's in-neighbours (the edge mask
+as the encoder receives it, after the actor's activity masks) it sums to 1 per head, and it is 0
+off the edges. There are no self-loops (the env's edges need 0 < |p_j - p_i|): an agent's own
+state enters through the root term ``lin_skip(x_i)``, outside the softmax, so an agent with no
+neighbour has an all-zero row and its update is its root term alone (SPEC 7: "attends only to
+itself"). Layer l < L of node i in view i is the attention that shaped node i's input to the
+readout; the other nodes' earlier-layer attention in view i is not returned. The dense backend
+computes the export on its ``"torch"`` implementation whatever ``attention`` selects (the fused
+kernels do not materialise alpha); the ``"pyg"`` backend reads ``TransformerConv``'s own weights.
 """
 from __future__ import annotations
 
@@ -78,10 +91,12 @@ class GraphEncoder(nn.Module):
             for _ in range(layers))
 
     # ------------------------------------------------------------------ public
-    def forward(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor) -> Tensor:
+    def forward(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor,
+                return_attention: bool = False) -> Tensor | tuple[Tensor, list[Tensor]]:
         """Inputs as the env emits them: ``node_features`` [*, N, E, F], ``node_type`` [*, N, E],
         ``edge_mask`` [*, N, E] (edge from entity j into agent k), ``edge_dist`` [*, N, E].
-        Returns [*, N, hidden]: agent i's node embedding in view i."""
+        Returns [*, N, hidden]: agent i's node embedding in view i; with ``return_attention``,
+        (embeddings, [alpha per layer, each [*, N, heads, E]]) (module docstring)."""
         *lead, n, e, f = node_features.shape
         if f != self.node_features:
             raise ValueError(f"node_features has {f} features per node, encoder expects {self.node_features}")
@@ -89,6 +104,14 @@ class GraphEncoder(nn.Module):
             raise ValueError(f"node_type/edge_mask/edge_dist must end in (N, E)=({n}, {e}); got "
                              f"{tuple(node_type.shape)}, {tuple(edge_mask.shape)}, {tuple(edge_dist.shape)}")
         edge_mask = edge_mask.to(torch.bool)
+        if return_attention:
+            att: list[Tensor] = []
+            if self.backend == "pyg":
+                out = self._forward_pyg(node_features, node_type, edge_mask, edge_dist, att)
+            else:  # the torch implementation, whatever ``attention`` selects (the kernels keep no alpha)
+                out = self._forward_dense(node_features.reshape(-1, n, e, f), node_type.reshape(-1, n, e),
+                                          edge_mask.reshape(-1, n, e), edge_dist.reshape(-1, n, e), att)
+            return out.reshape(*lead, n, self.hidden), [a.reshape(*lead, n, self.heads, e) for a in att]
         if self.backend == "pyg":
             out = self._forward_pyg(node_features, node_type, edge_mask, edge_dist)
         elif self._use_fused(node_features):
@@ -133,28 +156,44 @@ class GraphEncoder(nn.Module):
         return torch.relu(linear(torch.cat([node_features, onehot], -1), weight, self.embed.bias))
 
     # ------------------------------------------------------------------ reference backend
-    def _forward_pyg(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor) -> Tensor:
+    def _forward_pyg(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor,
+                     att: list[Tensor] | None = None) -> Tensor:
         from spacemarl.envs.graph import to_pyg_batch
         n, e = node_features.shape[-3], node_features.shape[-2]
         g = to_pyg_batch(node_features, node_type, edge_mask, edge_dist)
         x = self.node_input(g.x, g.node_type)
         edge_attr = g.edge_attr.to(x.dtype)
-        for conv in self.convs:
-            x = torch.relu(conv(x, g.edge_index, edge_attr))
-        x = x.view(-1, n, e, self.hidden)
         own = torch.arange(n, device=x.device)
+        for conv in self.convs:
+            if att is None:
+                x = conv(x, g.edge_index, edge_attr)
+            else:  # PyG's own coefficients, scattered to [graphs, E (dst), E (src), heads]
+                x, (index, alpha) = conv(x, g.edge_index, edge_attr, return_attention_weights=True)
+                dense = alpha.new_zeros(x.shape[0] // e, e, e, self.heads)
+                src, dst = index
+                dense[dst // e, dst % e, src % e] = alpha
+                att.append(dense.view(-1, n, e, e, self.heads)[:, own, own].transpose(-1, -2))  # [G, N, h, E]
+            x = torch.relu(x)
+        x = x.view(-1, n, e, self.hidden)
         return x[:, own, own]  # node i of view i
 
     # ------------------------------------------------------------------ dense backend
-    def _forward_dense(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor) -> Tensor:
-        """[G, V=N, E, F] -> [G, N, hidden]; the world graph (mask, dist [G, N, E]) is shared by all views."""
+    def _forward_dense(self, node_features: Tensor, node_type: Tensor, edge_mask: Tensor, edge_dist: Tensor,
+                       att: list[Tensor] | None = None) -> Tensor:
+        """[G, V=N, E, F] -> [G, N, hidden]; the world graph (mask, dist [G, N, E]) is shared by all views.
+        ``att``: a list that receives each layer's alpha of node i in view i, [G, N, heads, E]."""
         n = node_features.shape[1]
         x = self.node_input(node_features, node_type)  # [G, V, E, H]
         dist = edge_dist.to(x.dtype)
-        for conv in self.convs[:-1]:
-            x = torch.relu(self._dense_layer(conv, x, edge_mask, dist, n))
         own = torch.arange(n, device=x.device)
-        return torch.relu(self._dense_readout(self.convs[-1], x, edge_mask, dist, own))
+        for conv in self.convs[:-1]:
+            x = torch.relu(self._dense_layer(conv, x, edge_mask, dist, n, att))
+            if att is not None:
+                att[-1] = att[-1][:, own, own]  # [G, V, N, h, E] -> node v of view v
+        out = torch.relu(self._dense_readout(self.convs[-1], x, edge_mask, dist, own, att))
+        if att is not None:
+            att[-1] = att[-1][:, :, 0]  # [G, V, 1, h, E] -> [G, N, h, E]
+        return out
 
     def _fused_weights(self, conv: TransformerConv) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """TransformerConv weights folded for the dense path (h heads, H inputs, C outputs).
@@ -194,12 +233,13 @@ class GraphEncoder(nn.Module):
         o_w = torch.cat([conv.lin_skip.weight, wv.permute(1, 0, 2).reshape(c, -1) / h, bv.T / h, w_e.T / h], 1)
         return q_w, q_b, o_w, conv.lin_skip.bias
 
-    def _attend(self, q: Tensor, x: Tensor, d: Tensor, mask: Tensor) -> Tensor:
+    def _attend(self, q: Tensor, x: Tensor, d: Tensor, mask: Tensor, att: list[Tensor] | None = None) -> Tensor:
         """Masked attention of destination rows over source nodes of each view.
 
         q [GV, R, h*H + h] (R destination rows), x [GV, E, H], d and mask broadcastable to
         [G, V, R, h, E] after viewing scores as such (callers pass them shaped for that).
-        Returns [GV, R, h*H + 2h]: per head (sum_j a x_j, sum_j a, sum_j a d).
+        Returns [GV, R, h*H + 2h]: per head (sum_j a x_j, sum_j a, sum_j a d); ``att`` receives alpha
+        [G, V, R, h, E].
         """
         gv, r, _ = q.shape
         h, hid = self.heads, x.shape[-1]
@@ -209,30 +249,34 @@ class GraphEncoder(nn.Module):
         scores = torch.addcmul(scores, qe.reshape(g, -1, r, h, 1), d)  # + d_ij (w_h . q_h(x_i))
         has_edge = mask.any(-1, keepdim=True)
         alpha = _masked_softmax(scores, mask, has_edge)  # [G, V, R, h, E]
+        if att is not None:
+            att.append(alpha)
         z = torch.bmm(alpha.view(gv, r * h, -1), x).view(gv, r, h * hid)
         a_sum = has_edge.to(x.dtype).expand(g, scores.shape[1], r, h, 1).reshape(gv, r, h)  # sum_j a = 1 or 0
         return torch.cat([z, a_sum, (alpha * d).sum(-1).view(gv, r, h)], -1)
 
-    def _dense_layer(self, conv: TransformerConv, x: Tensor, mask: Tensor, dist: Tensor, n: int) -> Tensor:
+    def _dense_layer(self, conv: TransformerConv, x: Tensor, mask: Tensor, dist: Tensor, n: int,
+                     att: list[Tensor] | None = None) -> Tensor:
         """One TransformerConv update of every node of every view; x [G, V, E, H] -> [G, V, E, C]."""
         g, v, e, hid = x.shape
         q_w, q_b, o_w, o_b = self._fused_weights(conv)
         xf = x.reshape(g * v, e, hid)
         xa = xf[:, :n]  # agent nodes: the only destinations
         q = torch.nn.functional.linear(xa, q_w, q_b)  # [GV, N, h*H + h]
-        feats = self._attend(q, xf, dist.view(g, 1, n, 1, e), mask.view(g, 1, n, 1, e))
+        feats = self._attend(q, xf, dist.view(g, 1, n, 1, e), mask.view(g, 1, n, 1, e), att)
         agents = torch.nn.functional.linear(torch.cat([xa, feats], -1), o_w, o_b)  # [GV, N, C]
         others = conv.lin_skip(xf[:, n:])  # non-agents receive nothing: root term only
         return torch.cat([agents, others], 1).view(g, v, e, -1)
 
-    def _dense_readout(self, conv: TransformerConv, x: Tensor, mask: Tensor, dist: Tensor, own: Tensor) -> Tensor:
+    def _dense_readout(self, conv: TransformerConv, x: Tensor, mask: Tensor, dist: Tensor, own: Tensor,
+                       att: list[Tensor] | None = None) -> Tensor:
         """TransformerConv update of node i in view i only; x [G, V, E, H] -> [G, N, C]."""
         g, v, e, hid = x.shape
         q_w, q_b, o_w, o_b = self._fused_weights(conv)
         xf = x.reshape(g * v, e, hid)
         xo = x[:, own, own].reshape(g * v, 1, hid)  # node i of view i
         q = torch.nn.functional.linear(xo, q_w, q_b)  # [GV, 1, h*H + h]
-        feats = self._attend(q, xf, dist.view(g, v, 1, 1, e), mask.view(g, v, 1, 1, e))  # row i of the graph
+        feats = self._attend(q, xf, dist.view(g, v, 1, 1, e), mask.view(g, v, 1, 1, e), att)  # row i of the graph
         return torch.nn.functional.linear(torch.cat([xo, feats], -1), o_w, o_b).view(g, v, -1)
 
     # ------------------------------------------------------------------ dense backend, compact rows
