@@ -53,10 +53,15 @@ def dispatch(cfg: RunConfig) -> dict:
         from spacemarl.report import table3_1
         print(table3_1.write(Path(cfg.run_dir)))
         return {}
-    if cfg.entry != "train":
-        raise ConfigError(f"entry={cfg.entry!r} is not valid; choose train, report.table3_1 or game.<table>")
+    if cfg.entry not in ("train", "fig4_2"):
+        raise ConfigError(f"entry={cfg.entry!r} is not valid; choose train, fig4_2, report.table3_1 or game.<table>")
     from spacemarl.training.train import train
-    return train(cfg)
+    summary = train(cfg)
+    if cfg.entry == "fig4_2":  # +experiment=fig4_2: train, then draw the figure from the run's checkpoint
+        from spacemarl.report import fig4_2
+        summary["figure"] = fig4_2.write(Path(cfg.run_dir))
+        print(f"figure: {summary['figure']}")
+    return summary
 
 
 def run(cfg: DictConfig) -> dict:
