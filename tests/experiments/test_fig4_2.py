@@ -103,3 +103,25 @@ def test_non_graph_checkpoint(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "model=graph" in err and "MLPActor" in err and str(tmp_path) in err
     assert not (tmp_path / "f.png").exists()
+
+
+def test_failed_write_keeps_the_old_figure(run_dir, tmp_path, monkeypatch):
+    """The figure goes to a temporary file first: a writer that fails halfway leaves the old file whole."""
+    import matplotlib.figure
+
+    from spacemarl.evaluate import checkpoint_env, load_policy
+    from spacemarl.report.fig4_2 import attention_figure
+    env_cfg = checkpoint_env(str(run_dir))
+    policy, _ = load_policy(str(run_dir), env_cfg)
+    out = tmp_path / "att.png"
+    out.write_bytes(b"old")
+
+    def broken(self, fname, *args, **kwargs):
+        with open(fname, "wb") as f:
+            f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", broken)
+    with pytest.raises(OSError, match="disk full"):
+        attention_figure(policy, env_cfg, str(out), seed=0)
+    assert out.read_bytes() == b"old" and os.listdir(tmp_path) == ["att.png"]
