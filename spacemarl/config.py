@@ -16,6 +16,8 @@ from spacemarl.errors import ConfigError, check_choice, check_range
 
 MODELS = ("graph", "mlp")
 GRAPH_BACKENDS = ("dense", "pyg")
+GRAPH_ENCODERS = ("transformer", "mean")
+ACTOR_SHARING = ("shared", "individual")
 LOGGERS = ("csv", "wandb", "tensorboard")
 
 
@@ -32,6 +34,15 @@ class ModelConfig:
     graph_layers: int = 2
     graph_backend: str = "dense"
     critic_global_state: bool = False
+    # SPEC 7 / thesis chapter 4 (AsyncCoMARL, +method=asynccomarl). transformer: SPEC 5's UniMP layers;
+    # mean: an MLP on the mean of the neighbours' node features (Table 4.4's "MARL" variant).
+    graph_encoder: str = "transformer"
+    # shared: one actor for every agent; individual: each agent its own MLP + GRU + head (thesis 577)
+    actor_sharing: str = "shared"
+    critic_own_observation: bool = False  # graph critic: [X_agg, own observation] (AsyncCoMARL)
+    # graph critic also takes the agent's own one-hot action (thesis 575); an action-conditioned
+    # baseline biases PPO's gradient (SPEC 7), so it is off by default
+    critic_uses_action: bool = False
 
 
 @dataclass
@@ -106,6 +117,20 @@ def validate(cfg: RunConfig) -> RunConfig:
                           f"{type(cfg.algorithm).__name__}; choose the algorithm with its group (algorithm=name)")
     check_choice("model", cfg.model.name, MODELS)
     check_choice("model.graph_backend", cfg.model.graph_backend, GRAPH_BACKENDS)
+    check_choice("model.graph_encoder", cfg.model.graph_encoder, GRAPH_ENCODERS)
+    check_choice("model.actor_sharing", cfg.model.actor_sharing, ACTOR_SHARING)
+    if cfg.model.name != "graph":
+        for key, default in (("graph_encoder", "transformer"), ("critic_own_observation", False),
+                             ("critic_uses_action", False)):
+            if getattr(cfg.model, key) != default:
+                raise ConfigError(f"model.{key}={getattr(cfg.model, key)!r} is a setting of model=graph; "
+                                  f"model={cfg.model.name} needs model.{key}={default!r}")
+    if cfg.model.graph_encoder == "mean" and cfg.model.graph_backend != "dense":
+        raise ConfigError(f"model.graph_encoder=mean has no graph_backend; got model.graph_backend="
+                          f"{cfg.model.graph_backend!r}, valid: dense (the default)")
+    if cfg.model.actor_sharing == "individual" and any(m != cfg.env.n_agents for m in cfg.eval_n_agents):
+        raise ConfigError(f"eval_n_agents={list(cfg.eval_n_agents)} needs one actor for every team size; "
+                          f"model.actor_sharing=individual has one per agent of n_agents={cfg.env.n_agents}")
     for b in cfg.logger.backends:
         check_choice("logger.backends[]", b, LOGGERS)
     check_choice("logger.wandb_mode", cfg.logger.wandb_mode, ("auto", "online", "offline", "disabled"))

@@ -14,7 +14,7 @@ Losses and gradients equal the reference path's (``fast_update=false``) to float
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Optional
 
 import torch
 from tensordict import TensorDict
@@ -62,6 +62,21 @@ class MAPPOConfig(AlgorithmConfig):
     normalize_advantage: bool = True
     # The same update on the fast paths (module docstring); false: the reference implementation.
     fast_update: bool = True
+    # true: learn from each agent's own decisions only (the env's active & valid masks: storage at
+    # decision times, GAE per decision, masked losses, GRU steps at decisions; AsyncCoMARL, SPEC 7).
+    # false: every agent acts and is live at every step (SPEC 7's synchronous SpaceMARL in the async
+    # env; the env still ignores inactive agents' actions). The same thing on an env without masks.
+    # None: the algorithm's own: spacemarl and rmappo false (the synchronous learners), mappo and
+    # asynccomarl true.
+    decision_masks: Optional[bool] = None
+
+
+SYNCHRONOUS = ("spacemarl", "rmappo")  # decision_masks=None: every agent live at every step
+
+
+def decides_on_masks(a: MAPPOConfig) -> bool:
+    """``a.decision_masks``, or the algorithm's own where it is None."""
+    return a.name not in SYNCHRONOUS if a.decision_masks is None else bool(a.decision_masks)
 
 
 def obs_keys_for(model_name: str) -> list[str]:
@@ -75,6 +90,7 @@ def _groups(env) -> list[str]:
 @register_algorithm("mappo", MAPPOConfig)
 @register_algorithm("spacemarl", MAPPOConfig)
 @register_algorithm("rmappo", MAPPOConfig)
+@register_algorithm("asynccomarl", MAPPOConfig)
 class MAPPO(Algorithm):
     """One actor, critic and value normaliser per agent group; one Adam over all of them."""
 
@@ -82,6 +98,7 @@ class MAPPO(Algorithm):
         super().__init__(cfg, env, device)
         a = cfg.algorithm
         self.a = a
+        self.decision_masks = decides_on_masks(a)
         self.episodes_per_iteration = a.episodes_per_iteration
         self.groups = _groups(env)
         self.obs_keys = obs_keys_for(cfg.model.name)
@@ -94,12 +111,18 @@ class MAPPO(Algorithm):
             actor, critic = build_actor_critic(cfg.model, obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n)
             set_fast_paths(actor, a.fast_update)
             set_fast_paths(critic, a.fast_update)
+            actor.uses_masks = critic.uses_masks = self.decision_masks
             self.actors[g], self.critics[g] = actor.to(device), critic.to(device)
             self.normalizers[g] = (ValueNormalizer(per_element=a.value_norm_per_element) if a.value_normalization
                                    else IdentityNormalizer()).to(device)
         params = list(self.actors.parameters()) + list(self.critics.parameters())
         # foreach: the same numbers as Adam's per-parameter loop (bitwise), in a few batched ops
         self.optimizer = torch.optim.Adam(params, lr=a.lr, eps=a.adam_eps, foreach=True if a.fast_update else None)
+        # what the critic reads: the observation entries, the masks and (critic_uses_action) the action
+        self.critic_keys = [*self.obs_keys, *MASK_KEYS, *(["action"] if cfg.model.critic_uses_action else [])]
+        # the agents' carried rewards: the env's rewards at valid steps between two of an agent's
+        # decisions belong to the earlier decision (async env, between_decisions=accumulate)
+        self.carry_rewards = bool(getattr(env, "rewards_between_decisions", False)) and self.decision_masks
         self.sample_gen = torch.Generator(device=device).manual_seed(cfg.seed + 1)
         self.minibatch_gen = torch.Generator().manual_seed(cfg.seed + 2)
 
@@ -110,8 +133,8 @@ class MAPPO(Algorithm):
             check_range(f"algorithm.{key}", getattr(a, key), 0.0, 1.0, low_inclusive=False)
         for key in ("ppo_epochs", "num_minibatches", "chunk_length", "episodes_per_iteration"):
             check_range(f"algorithm.{key}", getattr(a, key), 1)
-        if a.name == "spacemarl" and model != "graph":
-            raise ConfigError(f"algorithm=spacemarl needs model=graph, got model={model}; "
+        if a.name in ("spacemarl", "asynccomarl") and model != "graph":
+            raise ConfigError(f"algorithm={a.name} needs model=graph, got model={model}; "
                               "use algorithm=rmappo for model=mlp")
         if model == "graph" and info != "graph":
             raise ConfigError(f"model=graph needs info_mode=graph, got info_mode={info}; "
@@ -184,7 +207,7 @@ class MAPPO(Algorithm):
         c = a.chunk_length if self.cfg.model.recurrent else t
         h = critic.initial_state(b, n)
         if a.fast_update:  # all steps in one pass; the chunk-start states are states after steps c-1, 2c-1, ...
-            v, _, states = critic.sequence_states(gd.select(*self.obs_keys, *MASK_KEYS), h, data.get("is_init"))
+            v, _, states = critic.sequence_states(gd.select(*self.critic_keys), h, data.get("is_init"))
             values_norm = v.squeeze(-1).contiguous()
             h_starts = torch.cat([h.unsqueeze(1), states[:, c - 1:t - 1:c]], 1)  # [B, T/c, N, H]
         else:
@@ -192,13 +215,14 @@ class MAPPO(Algorithm):
             for s in range(0, t, c):
                 part = gd[:, s:s + c]
                 starts.append(h)
-                v, h = critic.sequence(part.select(*self.obs_keys, *MASK_KEYS), h, data.get("is_init")[:, s:s + c])
+                v, h = critic.sequence(part.select(*self.critic_keys), h, data.get("is_init")[:, s:s + c])
                 values.append(v.squeeze(-1))
             values_norm = torch.cat(values, 1)  # [B, T, N]
             h_starts = torch.stack(starts, 1)
-        live = gd.get("valid") & gd.get("active")
+        live = self.live(gd)
+        carry = (gd.get("valid") & ~live) if self.carry_rewards else None
         adv, ret = masked_gae(gd.get("reward").squeeze(-1), norm.denormalize(values_norm), data.get("done"), live,
-                              a.gamma, a.gae_lambda)
+                              a.gamma, a.gae_lambda, carry)
         norm.update(ret, live)
         if a.normalize_advantage:  # over all worlds, steps and live agents (MAPPO)
             adv = masked_normalize(adv, live)
@@ -207,16 +231,22 @@ class MAPPO(Algorithm):
         gd.set("value_old", values_norm)
         return h_starts  # [B, T/c, N, H]
 
+    def live(self, gd: TensorDict) -> torch.Tensor:
+        """The entries that train [B, T, N]: valid & active (``decision_masks``), else every entry."""
+        if self.decision_masks:
+            return gd.get("valid") & gd.get("active")
+        return torch.ones_like(gd.get("valid"))
+
     def _group_loss(self, mb: TensorDict, g: str, critic_h0: torch.Tensor) -> dict[str, torch.Tensor]:
         a = self.a
         gd = mb.get(g)
         inputs = gd.select(*self.obs_keys, *MASK_KEYS)
         is_init = mb.get("is_init")
-        live = gd.get("valid") & gd.get("active")
+        live = self.live(gd)
         logits, _ = self.actors[g].sequence(inputs, gd.get("actor_h")[:, 0], is_init)
         pl = policy_loss(logits, gd.get("action"), gd.get("sample_log_prob"), gd.get("advantage"), live,
                          a.clip_epsilon, a.entropy_coeff)
-        v_new, _ = self.critics[g].sequence(inputs, critic_h0, is_init)
+        v_new, _ = self.critics[g].sequence(gd.select(*self.critic_keys), critic_h0, is_init)
         vl = value_loss(v_new.squeeze(-1), gd.get("value_old"), gd.get("value_target"), live, a.huber_delta,
                         a.clip_epsilon if a.clip_value else None)
         actor_loss = pl["loss_objective"] + pl["loss_entropy"]
@@ -230,7 +260,8 @@ class MAPPO(Algorithm):
                 "normalizer": {g: m.state_dict() for g, m in self.normalizers.items()},
                 "optimizer": self.optimizer.state_dict(),
                 "rng": {"sample": self.sample_gen.get_state(), "minibatch": self.minibatch_gen.get_state()},
-                "model": asdict(self.cfg.model), "obs_dim": dict(self.obs_dims)}
+                "model": asdict(self.cfg.model), "obs_dim": dict(self.obs_dims),
+                "decision_masks": self.decision_masks}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._load_learned(state, "checkpoint")
@@ -263,6 +294,7 @@ class MAPPO(Algorithm):
                                   "number of entities")
             n = env.observation_spec[g, "observation"].shape[-2]
             actor, _ = build_actor_critic(state["model"], obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n)
+            actor.uses_masks = state.get("decision_masks", True)
             load_weights(actor, state["actor"][g], f"actor[{g}]", "checkpoint")
             actors[g] = actor.to(env.device).eval()
         return ActorPolicy(actors)

@@ -14,7 +14,8 @@ env: dynamics, observations, graph, rewards, metrics) and adds, per world and ag
   edge at all; f_comm (``comm_frequency``) counts the masked agent-agent edges;
 * rewards: what an active agent receives at its decision step is a sum over S(t) of the inner
   per-agent rewards R_j(t) (``share: team`` all agents, ``active`` the agents acting at t), dropped
-  between decisions unless ``between_decisions: accumulate``.
+  between decisions unless ``between_decisions: accumulate`` (then every valid agent receives the
+  sum at every step, and the learner adds those between two decisions to the earlier one).
 
 The env's random draws (intervals, tie order) come from the inner env's one CPU generator, so the
 env seed fixes them and ``get_rng_state``/``set_rng_state`` restore them with the reset draws.
@@ -125,11 +126,12 @@ class AsyncSatelliteEnv(EnvBase):
             "rank": torch.arange(n, **long).expand(b, n).clone(),
             "active": torch.ones(b, n, dtype=torch.bool, device=dev),
             "valid": torch.ones(b, n, dtype=torch.bool, device=dev),
-            "pending": torch.zeros(b, n, dtype=dtype, device=dev),  # between_decisions=accumulate
             "comm": torch.zeros(b, dtype=dtype, device=dev),  # masked agent-agent edges so far
             "counted": torch.zeros(b, dtype=dtype, device=dev),  # of them, the current observation's
         }
         self._ones_n = torch.ones(n, dtype=dtype, device=dev)
+        # learners: rewards at an agent's valid steps between two decisions belong to the earlier one
+        self.rewards_between_decisions = cfg.between_decisions == "accumulate"
         self.set_seed(0 if seed is None else seed)
 
     # ------------------------------------------------------------------ TorchRL API
@@ -152,7 +154,6 @@ class AsyncSatelliteEnv(EnvBase):
             s["rank"][idx] = torch.rand(m, n, generator=rng).argsort(-1).to(self.device)
             s["next_due"][idx] = 0
             s["valid"][idx] = True
-            s["pending"][idx] = 0.0
             s["comm"][idx] = 0.0
         self._schedule()
         agents = out.get("agents")
@@ -245,14 +246,12 @@ class AsyncSatelliteEnv(EnvBase):
         total = total.unsqueeze(-1).expand_as(r)
         if self.cfg.between_decisions == "drop":
             return torch.where(active, total, 0.0)
-        # SPEC 7 silent on the accumulation window: chosen the steps since the agent's last decision,
-        # this one included, (t_prev, t], delivered at its decision t (the env cannot see later steps);
-        # rewards after an agent's last decision of the episode are lost
-        pending = self._s["pending"]
-        pending.add_(total)
-        out = torch.where(active, pending, 0.0)
-        pending.masked_fill_(active, 0.0)
-        return out
+        # accumulate: every valid agent receives S(t)'s sum at every step; a learner adds the rewards
+        # between two of an agent's decisions to the earlier one (``rewards_between_decisions``,
+        # spacemarl.training.ppo_update.masked_gae's ``carry``), the semi-MDP reward of that decision.
+        # SPEC 7 silent on the window: chosen [t_k, t_{k+1}) (the steps the decision at t_k governs,
+        # this one included); a finished agent's rewards stop when it finishes.
+        return torch.where(self._s["valid"], total, 0.0)
 
     # ------------------------------------------------------------------ user helpers
     @property

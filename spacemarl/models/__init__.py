@@ -34,7 +34,9 @@ from spacemarl.models.graph_encoder import GraphEncoder
 
 MODEL_NAMES = ("graph", "mlp")
 _DEFAULTS = {"name": "graph", "hidden": 64, "recurrent": True, "type_embed_dim": 3, "graph_hidden": 16,
-             "graph_heads": 3, "graph_layers": 2, "graph_backend": "dense", "critic_global_state": False}
+             "graph_heads": 3, "graph_layers": 2, "graph_backend": "dense", "critic_global_state": False,
+             "graph_encoder": "transformer", "actor_sharing": "shared", "critic_own_observation": False,
+             "critic_uses_action": False}
 
 
 def _field(cfg: Any, key: str) -> Any:
@@ -44,7 +46,11 @@ def _field(cfg: Any, key: str) -> Any:
 
 
 def build_encoder(model_cfg: Any, node_features: int = 6, n_types: int = 4) -> GraphEncoder:
-    """A GraphEncoder with the ``graph_*`` / ``type_embed_dim`` settings of ``model_cfg``."""
+    """A GraphEncoder with the ``graph_*`` / ``type_embed_dim`` settings of ``model_cfg`` (``graph_encoder=mean``:
+    the MLP over the neighbours' mean of Table 4.4's "MARL" variant)."""
+    if _field(model_cfg, "graph_encoder") == "mean":
+        from spacemarl.models.mean_encoder import MeanNeighbourEncoder
+        return MeanNeighbourEncoder(node_features, n_types, _field(model_cfg, "graph_hidden"))
     return GraphEncoder(node_features=node_features, n_types=n_types, type_embed_dim=_field(model_cfg, "type_embed_dim"),
                         hidden=_field(model_cfg, "graph_hidden"), heads=_field(model_cfg, "graph_heads"),
                         layers=_field(model_cfg, "graph_layers"), backend=_field(model_cfg, "graph_backend"))
@@ -59,15 +65,21 @@ def build_actor_critic(model_cfg: Any, obs_dim: int, n_actions: int = 5,
     MLP: :class:`MLPActor` / :class:`MLPCritic` (centralised: needs ``n_agents``).
     """
     name, hidden, recurrent = _field(model_cfg, "name"), _field(model_cfg, "hidden"), _field(model_cfg, "recurrent")
+    per_agent = None
+    if _field(model_cfg, "actor_sharing") == "individual":
+        if n_agents is None:
+            raise ValueError("build_actor_critic(actor_sharing='individual') needs n_agents")
+        per_agent = n_agents
     if name == "graph":
-        actor = GraphActor(build_encoder(model_cfg), obs_dim, n_actions, hidden, recurrent)
+        actor = GraphActor(build_encoder(model_cfg), obs_dim, n_actions, hidden, recurrent, per_agent)
         critic = GraphCritic(build_encoder(model_cfg), hidden, recurrent, _field(model_cfg, "critic_global_state"),
-                             obs_dim, n_agents)
+                             obs_dim, n_agents, _field(model_cfg, "critic_own_observation"),
+                             n_actions if _field(model_cfg, "critic_uses_action") else 0)
         return actor, critic
     if name == "mlp":
         if n_agents is None:
             raise ValueError("build_actor_critic(model.name='mlp') needs n_agents for the centralised critic")
-        return MLPActor(obs_dim, n_actions, hidden, recurrent), MLPCritic(obs_dim, n_agents, hidden, recurrent)
+        return MLPActor(obs_dim, n_actions, hidden, recurrent, per_agent), MLPCritic(obs_dim, n_agents, hidden, recurrent)
     raise ValueError(f"model.name={name!r}; valid: {', '.join(MODEL_NAMES)}")
 
 

@@ -116,6 +116,44 @@ class RecurrentMLP(nn.Module):
         return self.head(states), states
 
 
+class PerAgentCore(nn.Module):
+    """One :class:`RecurrentMLP` per agent (``actor_sharing: individual``, SPEC 7) behind RecurrentMLP's
+    interface. Rows are ``(*, N)`` flattened with the agent index fastest (as :class:`AgentNet` lays
+    them out); agent k's rows go through network k (a loop over the N networks, each on all its rows)."""
+
+    def __init__(self, n_agents: int, in_dim: int, out_dim: int, hidden: int = 64, recurrent: bool = True,
+                 head_gain: float = 0.01):
+        super().__init__()
+        self.nets = nn.ModuleList(RecurrentMLP(in_dim, out_dim, hidden, recurrent, head_gain) for _ in range(n_agents))
+        self.n_agents, self.in_dim, self.out_dim, self.hidden, self.recurrent = n_agents, in_dim, out_dim, hidden, recurrent
+
+    @property
+    def state_size(self) -> int:
+        return self.hidden
+
+    def _split(self, *xs: Tensor | None) -> list[list[Tensor | None]]:
+        n = self.n_agents
+        if xs[0].shape[0] % n:
+            raise ValueError(f"PerAgentCore for {n} agents got {xs[0].shape[0]} rows (not a multiple of {n})")
+        return [[None if x is None else x.view(-1, n, *x.shape[1:])[:, k] for x in xs] for k in range(n)]
+
+    @staticmethod
+    def _join(parts: list[Tensor]) -> Tensor:
+        out = torch.stack(parts, 1)  # [M/N, N, ...]
+        return out.reshape(-1, *out.shape[2:])
+
+    def forward_step(self, x: Tensor, h: Tensor, is_init: Tensor, active: Tensor | None = None
+                     ) -> tuple[Tensor, Tensor]:
+        outs = [net.forward_step(*args) for net, args in zip(self.nets, self._split(x, h, is_init, active))]
+        return self._join([o for o, _ in outs]), self._join([s for _, s in outs])
+
+    def forward_sequence_states(self, x: Tensor, h0: Tensor, is_init: Tensor, active: Tensor | None = None
+                                ) -> tuple[Tensor, Tensor | None]:
+        outs = [net.forward_sequence_states(*args) for net, args in zip(self.nets, self._split(x, h0, is_init, active))]
+        states = None if outs[0][1] is None else self._join([s for _, s in outs])
+        return self._join([o for o, _ in outs]), states
+
+
 class AgentNet(nn.Module):
     """Base of every actor and critic: per-agent input features -> shared :class:`RecurrentMLP`.
 
@@ -126,10 +164,24 @@ class AgentNet(nn.Module):
 
     agent_invariant = False
 
-    def __init__(self, in_dim: int, out_dim: int, hidden: int, recurrent: bool, head_gain: float):
+    def __init__(self, in_dim: int, out_dim: int, hidden: int, recurrent: bool, head_gain: float,
+                 per_agent: int | None = None):
         super().__init__()
-        self.core = RecurrentMLP(in_dim, out_dim, hidden, recurrent, head_gain)
+        # per_agent=N: one core per agent (PerAgentCore), else one core shared by every agent
+        self.core = (RecurrentMLP(in_dim, out_dim, hidden, recurrent, head_gain) if per_agent is None
+                     else PerAgentCore(per_agent, in_dim, out_dim, hidden, recurrent, head_gain))
         self.dedupe = True
+        # False: the env's active/valid masks are ignored (every agent acts and is live at every step;
+        # SPEC 7's synchronous learner in the async env)
+        self.uses_masks = True
+
+    def _inputs(self, agents: AgentsLike) -> AgentsLike:
+        """``agents`` without the masks when this network ignores them."""
+        if self.uses_masks or not any(k in agents.keys() for k in ("active", "valid")):
+            return agents
+        if isinstance(agents, TensorDictBase):
+            return agents.exclude("active", "valid")
+        return {k: v for k, v in agents.items() if k not in ("active", "valid")}
 
     @property
     def state_size(self) -> int:
@@ -162,6 +214,7 @@ class AgentNet(nn.Module):
     def step(self, agents: AgentsLike, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
         """One step. agents [*, N], h [*, N, S], is_init [*], [*, 1] or [*, N] (bool).
         Returns (out [*, N, out_dim], h_new [*, N, S])."""
+        agents = self._inputs(agents)
         x = self.features(agents)
         lead = x.shape[:-1]
         init = self._agent_mask(is_init, lead)
@@ -182,6 +235,7 @@ class AgentNet(nn.Module):
 
     def _sequence(self, agents: AgentsLike, h0: Tensor, is_init: Tensor, want_states: bool
                   ) -> tuple[Tensor, Tensor, Tensor | None]:
+        agents = self._inputs(agents)
         x = self.features(agents)  # [*, T, N, in]
         *lead, t, n, d = x.shape
         init = self._agent_mask(is_init, x.shape[:-1])
@@ -209,7 +263,7 @@ class AgentNet(nn.Module):
 
     def _can_dedupe(self, init: Tensor, active: Tensor | None, h0: Tensor) -> bool:
         """Every agent's core sees the same inputs: invariant features, all live, equal resets and states."""
-        if not (self.agent_invariant and self.dedupe) or init.shape[-1] < 2:
+        if not (self.agent_invariant and self.dedupe) or init.shape[-1] < 2 or not isinstance(self.core, RecurrentMLP):
             return False
         if active is not None and not bool(active.all()):
             return False
@@ -262,11 +316,14 @@ def _zero_dead(obs: Tensor, live: Tensor | None) -> Tensor:
 
 
 class GraphActor(AgentNet):
-    """pi(a_i | o_i, g(i)): [own-node embedding in g(i) (graph_hidden), local observation] -> logits."""
+    """pi(a_i | o_i, g(i)): [own-node embedding in g(i) (graph_hidden), local observation] -> logits.
+
+    ``per_agent=N``: each agent its own MLP + GRU + head (``actor_sharing: individual``); the encoder
+    (the communication module) is shared."""
 
     def __init__(self, encoder: GraphEncoder, obs_dim: int = 6, n_actions: int = 5, hidden: int = 64,
-                 recurrent: bool = True):
-        super().__init__(encoder.hidden + obs_dim, n_actions, hidden, recurrent, head_gain=0.01)
+                 recurrent: bool = True, per_agent: int | None = None):
+        super().__init__(encoder.hidden + obs_dim, n_actions, hidden, recurrent, head_gain=0.01, per_agent=per_agent)
         self.encoder = encoder
 
     def features(self, agents: AgentsLike) -> Tensor:
@@ -275,37 +332,50 @@ class GraphActor(AgentNet):
 
 
 class GraphCritic(AgentNet):
-    """V: X_agg = mean over the N agents of their own-node embeddings, the same for every agent.
+    """V: X_agg = mean over the live agents of their own-node embeddings, the same for every agent.
 
     With ``global_state=True`` the concatenated local observations of all agents are appended
-    (fixes the input size to ``n_agents``).
+    (fixes the input size to ``n_agents``). AsyncCoMARL's critic (SPEC 7) appends agent i's own
+    observation (``own_observation``) and, optionally, its one-hot action (``action_dim`` > 0: needs
+    ``action`` in ``agents``); either makes the input differ per agent.
     """
 
     agent_invariant = True
 
     def __init__(self, encoder: GraphEncoder, hidden: int = 64, recurrent: bool = True, global_state: bool = False,
-                 obs_dim: int = 6, n_agents: int | None = None):
+                 obs_dim: int = 6, n_agents: int | None = None, own_observation: bool = False, action_dim: int = 0):
         if global_state and n_agents is None:
             raise ValueError("GraphCritic(global_state=True) needs n_agents")
-        extra = obs_dim * n_agents if global_state else 0
+        extra = (obs_dim * n_agents if global_state else 0) + (obs_dim if own_observation else 0) + action_dim
         super().__init__(encoder.hidden + extra, 1, hidden, recurrent, head_gain=1.0)
         self.encoder, self.global_state = encoder, global_state
+        self.own_observation, self.action_dim = own_observation, action_dim
+        if own_observation or action_dim:
+            self.agent_invariant = False
 
     def features(self, agents: AgentsLike) -> Tensor:
         emb = self.encoder(*_graph_inputs(agents))  # [*, N, H]
         live = agent_masks(agents)
-        x = _masked_agent_mean(emb, live)
+        parts = [_masked_agent_mean(emb, live)]
         if self.global_state:
             obs = _zero_dead(agents["observation"].to(emb.dtype), live)
-            x = torch.cat([x, obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1)], -1)
-        return x
+            parts.append(obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1))
+        if self.own_observation:
+            parts.append(agents["observation"].to(emb.dtype))
+        if self.action_dim:
+            if "action" not in agents.keys():
+                raise KeyError("GraphCritic(action_dim > 0) needs agents['action'] (model.critic_uses_action=true)")
+            parts.append(torch.nn.functional.one_hot(agents["action"], self.action_dim).to(emb.dtype))
+        return torch.cat(parts, -1) if len(parts) > 1 else parts[0]
 
 
 class MLPActor(AgentNet):
-    """RMAPPO actor on the agent's own observation vector (local or global info mode)."""
+    """RMAPPO actor on the agent's own observation vector (local or global info mode); ``per_agent=N``:
+    one network per agent."""
 
-    def __init__(self, obs_dim: int, n_actions: int = 5, hidden: int = 64, recurrent: bool = True):
-        super().__init__(obs_dim, n_actions, hidden, recurrent, head_gain=0.01)
+    def __init__(self, obs_dim: int, n_actions: int = 5, hidden: int = 64, recurrent: bool = True,
+                 per_agent: int | None = None):
+        super().__init__(obs_dim, n_actions, hidden, recurrent, head_gain=0.01, per_agent=per_agent)
 
     def features(self, agents: AgentsLike) -> Tensor:
         return agents["observation"]

@@ -29,24 +29,33 @@ def masked_normalize(x: torch.Tensor, mask: torch.Tensor, eps: float = 1e-5) -> 
 
 @torch.no_grad()
 def masked_gae(reward: torch.Tensor, value: torch.Tensor, done: torch.Tensor, live: torch.Tensor,
-               gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+               gamma: float, lam: float, carry: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Advantages and returns [B, T, N] over each agent's live steps.
 
     reward, value [B, T, N]; done [B, T] (the episode ends after step t: terminal, as the
     observation has no clock); live [B, T, N] bool. The value after a live step is that of the
-    agent's next live step in the same episode (0 after the episode's end). Entries that are
-    not live get advantage 0 and return 0. With every step live this is the standard GAE.
+    agent's next live step in the same episode (0 after the episode's end), discounted by one
+    gamma per decision. Entries that are not live get advantage 0 and return 0; their rewards are
+    dropped, except at ``carry`` steps [B, T, N] (not live), whose rewards are added, undiscounted,
+    to the agent's previous live step in the episode (rewards between decisions, SPEC 7
+    ``between_decisions: accumulate``). With every step live this is the standard GAE.
     """
     b, t_len, n = value.shape
     adv = torch.zeros_like(value)
     next_value = torch.zeros(b, n, dtype=value.dtype, device=value.device)
     next_adv = torch.zeros_like(next_value)
+    pending = torch.zeros_like(next_value)  # carried rewards after the current step, up to the next live one
     for t in range(t_len - 1, -1, -1):
         cont = (~done[:, t]).to(value.dtype).unsqueeze(-1)  # [B, 1]
         nv, na = next_value * cont, next_adv * cont
-        delta = reward[:, t] + gamma * nv - value[:, t]
-        a = delta + gamma * lam * na
         live_t = live[:, t]
+        r = reward[:, t]
+        if carry is not None:
+            pend = pending * cont
+            r = r + pend
+            pending = torch.where(live_t, torch.zeros_like(pend), torch.where(carry[:, t], pend + reward[:, t], pend))
+        delta = r + gamma * nv - value[:, t]
+        a = delta + gamma * lam * na
         adv[:, t] = torch.where(live_t, a, torch.zeros_like(a))
         next_value = torch.where(live_t, value[:, t], nv)
         next_adv = torch.where(live_t, a, na)

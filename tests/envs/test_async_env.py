@@ -169,8 +169,10 @@ def test_finished_agent_has_no_edges_is_invalid_and_coasts():
 EXPECTED = {
     ("team", "drop"): [[-7, -7, -7], [-7, 0, 0], [-7, -7, 0], [-7, 0, -7], [-7, -7, 0], [-7, 0, 0]],
     ("active", "drop"): [[-7, -7, -7], [-1, 0, 0], [-3, -3, 0], [-5, 0, -5], [-3, -3, 0], [-1, 0, 0]],
-    ("team", "accumulate"): [[-7, -7, -7], [-7, 0, 0], [-7, -14, 0], [-7, 0, -21], [-7, -14, 0], [-7, 0, 0]],
-    ("active", "accumulate"): [[-7, -7, -7], [-1, 0, 0], [-3, -4, 0], [-5, 0, -9], [-3, -8, 0], [-1, 0, 0]],
+    # accumulate: every valid agent receives S(t)'s sum at every step (the learner carries it to the
+    # agent's previous decision: tests/training/test_groups_and_masks.py::test_gae_carries_rewards...)
+    ("team", "accumulate"): [[-7, -7, -7]] * 6,
+    ("active", "accumulate"): [[-7] * 3, [-1] * 3, [-3] * 3, [-5] * 3, [-3] * 3, [-1] * 3],
 }
 
 

@@ -63,6 +63,36 @@ def test_masked_gae_runs_over_each_agents_own_decisions():
                 assert ret[b, t, i].item() == pytest.approx(want + float(v[b, t, i]) if t in ref else 0.0, abs=1e-12)
 
 
+def test_gae_carries_rewards_between_decisions_to_the_earlier_one():
+    """carry (between_decisions=accumulate): a decision's reward is the sum of the rewards of its own step
+    and of the carried steps up to the agent's next decision in the episode; then plain GAE over the
+    decisions (the reference is the compressed-sequence GAE above, with summed rewards)."""
+    r, v, done, g = _episodes(seed=2)
+    live = torch.rand(r.shape, generator=g) < 0.5
+    carry = ~live & (torch.rand(r.shape, generator=g) < 0.7)  # the rest: not valid, dropped
+    gamma, lam = 0.95, 0.8
+    adv, ret = masked_gae(r, v, done, live, gamma, lam, carry)
+    episode = done.long().cumsum(1) - done.long()
+    for b in range(r.shape[0]):
+        for i in range(r.shape[2]):
+            steps = [t for t in range(r.shape[1]) if live[b, t, i]]
+            ref, nv, na = {}, 0.0, 0.0
+            for k in reversed(range(len(steps))):
+                t = steps[k]
+                later = [s for s in range(t + 1, r.shape[1]) if episode[b, s] == episode[b, t]
+                         and (k == len(steps) - 1 or s < steps[k + 1])]
+                rew = float(r[b, t, i]) + sum(float(r[b, s, i]) for s in later if carry[b, s, i])
+                last = k == len(steps) - 1 or episode[b, steps[k + 1]] != episode[b, t]
+                nv_t, na_t = (0.0, 0.0) if last else (nv, na)
+                a = rew + gamma * nv_t - float(v[b, t, i]) + gamma * lam * na_t
+                ref[t], nv, na = a, float(v[b, t, i]), a
+            for t in range(r.shape[1]):
+                assert adv[b, t, i].item() == pytest.approx(ref.get(t, 0.0), abs=1e-12)
+    # no carried step: the same as without carry
+    assert torch.equal(masked_gae(r, v, done, live, gamma, lam, torch.zeros_like(live))[0],
+                       masked_gae(r, v, done, live, gamma, lam)[0])
+
+
 def test_policy_loss_is_torchrls_clip_ppo_loss_when_unmasked():
     g = torch.Generator().manual_seed(0)
     logits = torch.randn(6, 10, 3, 5, generator=g, requires_grad=True)
