@@ -49,10 +49,15 @@ class AsyncEnvConfig(EnvConfig):
     """
 
     episode_length: int = 125  # SPEC 7: 125-step episodes
+    # SPEC 7 silent on obstacles: chosen none, as MPE's Cooperative Navigation (N agents, N landmarks);
+    # #col counts agent-agent contacts then
+    n_obstacles: int = 0
+    # SPEC 7 / thesis Table 4.5: AsyncCoMARL's reward is single goal-reaching + active sharing
+    reward_variant: str = "single"
     mu_max: int = 5  # intervals mu_i uniform on {1..mu_max}
     mu_resample: str = "episode"  # episode: one draw per episode; action: a fresh draw at each action
     max_active: int = 0  # at most this many agents act at a step (0: no limit)
-    share: str = "team"  # S(t) of the stored reward: team (all agents) or active (agents acting at t)
+    share: str = "active"  # S(t) of the stored reward: team (all agents) or active (agents acting at t)
     between_decisions: str = "drop"  # rewards between an agent's decisions: drop or accumulate
     # SPEC 7: the arena side (agent_spawn_km, target_spawn_km) scales with sqrt(n_agents / 3)
     scale_arena: bool = True

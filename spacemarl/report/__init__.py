@@ -24,13 +24,17 @@ from spacemarl.utils.io import atomic_write, atomic_write_text
 
 
 
-THESIS_VALUES = Path(__file__).resolve().parent.parent / "data" / "thesis_values_ch3.json"
+THESIS_VALUE_FILES = tuple(Path(__file__).resolve().parent.parent / "data" / f"thesis_values_ch{c}.json"
+                           for c in (3, 4))
 
 
 def thesis_values() -> dict:
-    """The thesis's printed values, {table: {row: {column: text}}}."""
-    with open(THESIS_VALUES) as f:
-        return json.load(f)
+    """The thesis's printed values, {table: {row: {column: text}}} (chapters 3 and 4)."""
+    out: dict = {}
+    for path in THESIS_VALUE_FILES:
+        with open(path) as f:
+            out.update({k: v for k, v in json.load(f).items() if k != "_source"})
+    return out
 
 
 def parse_printed(text: str | None) -> float:

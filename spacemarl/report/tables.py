@@ -262,5 +262,71 @@ def _fig3_3() -> Table:
                            "pre-training frames, as in the thesis."], figure="curves")
 
 
+# ---------------------------------------------------------------- chapter 4 (SPEC 7, env=async_satellite)
+CH4_ROWS = (("f_comm", _fe("comm_frequency"), "{:.2f}"), ("T", _fe("episode_fraction"), "{:.2f}"),
+            ("#col", _fe("collisions_per_agent"), "{:.2f}"), ("S%", _fe("success_rate", 100.0), "{:.0f}"))
+CH4_NOTE = ("Chapter-4 metrics (SPEC 6/7): f_comm = comm_frequency (masked agent-agent edges over N(N-1) x steps), "
+            "T = episode_fraction, #col = collisions_per_agent, S% = success_rate; the thesis reports no reward.")
+# Table 4.2's methods: each baseline issue adds one (method config, thesis row label) entry here.
+TABLE4_2_METHODS = (("asynccomarl", "AsyncCoMARL"),)
+REWARD_ROWS = (("repeated", "Repeated"), ("piecewise", "Piecewise"), ("single", "Single"),
+               ("single_active", "Single + Active"))
+
+
+def _table4_1() -> Table:
+    rows = (("Communication Frequency (f_{comm})", _fe("comm_frequency"), "{:.2f}"),
+            ("Success Rate (S%)", _fe("success_rate", 100.0), "{:.0f}"),
+            ("Episode Completion (T)", _fe("episode_fraction"), "{:.2f}"),
+            ("Average Collisions (#col)", _fe("collisions_per_agent"), "{:.2f}"))
+    entries = [Entry(label, ml, {"x": {"method": m}}, v, fmt) for label, v, fmt in rows
+               for m, ml in (("asynccomarl", "AsyncCoMARL"), ("spacemarl", "SpaceMARL"))]
+    return Table("table4_1", "Table 4.1: AsyncCoMARL and the synchronous SpaceMARL in the async env (n = 3)", entries,
+                 [CH4_NOTE, "SpaceMARL is the synchronous learner unchanged (SPEC 7): it stores every step of every "
+                            "agent; the env ignores the actions of agents that are not acting."])
+
+
+def _table4_2() -> Table:
+    entries = [Entry(f"N = {n} | {ml}", label, {"x": {"method": m, "env.n_agents": n}}, v, fmt)
+               for n in (3, 5, 7, 10) for m, ml in TABLE4_2_METHODS for label, v, fmt in CH4_ROWS]
+    return Table("table4_2", "Table 4.2: the asynchronous methods on Cooperative Navigation, N = 3, 5, 7, 10", entries,
+                 [CH4_NOTE])
+
+
+def _pct_improvement(metric: str, lower_better: bool) -> Value:
+    """100 (ours - MARL) / MARL, sign flipped where lower is better (Table 4.4)."""
+    def f(jobs):
+        ours = jobs["ours"].summary["final_eval"][metric]
+        base = jobs["marl"].summary["final_eval"][metric]
+        d = (base - ours) if lower_better else (ours - base)
+        return 100.0 * d / base if base else math.nan
+    return f
+
+
+def _table4_4() -> Table:
+    entries = []
+    for k in (2, 3, 5):
+        cells = {"ours": {"method": "asynccomarl", "env.max_active": k},
+                 "marl": {"method": "asynccomarl_marl", "env.max_active": k}}
+        entries += [Entry(str(k), "# col", cells, _pct_improvement("collisions_per_agent", True), "{:.1f}%"),
+                    Entry(str(k), "S%", cells, _pct_improvement("success_rate", False), "{:.1f}%")]
+        for m, ml in (("asynccomarl", "AsyncCoMARL"), ("asynccomarl_marl", "MARL")):  # the raw values (ours only)
+            entries += [Entry(str(k), f"{ml} {label} (ours)", {"x": {"method": m, "env.max_active": k}}, v, fmt)
+                        for label, v, fmt in CH4_ROWS if label in ("#col", "S%")]
+    return Table("table4_4", "Table 4.4: percent improvement of AsyncCoMARL over the MARL variant without the graph "
+                             "transformer (n = 10; rows: at most k agents active at a step)", entries,
+                 [CH4_NOTE, "Percent improvement: 100 (MARL - ours) / MARL for #col, 100 (ours - MARL) / MARL for S%, "
+                            "per seed; nan where MARL's value is 0. Columns marked (ours) are the values behind them."])
+
+
+def _table4_5() -> Table:
+    entries = [Entry(rl, label, {"x": {"reward": r}}, v, fmt) for r, rl in REWARD_ROWS
+               for label, v, fmt in CH4_ROWS if label != "f_comm"]
+    entries += [Entry(rl, "f_comm (ours)", {"x": {"reward": r}}, CH4_ROWS[0][1], "{:.2f}") for r, rl in REWARD_ROWS]
+    return Table("table4_5", "Table 4.5: AsyncCoMARL under the four reward structures of SPEC 7 (n = 3)", entries,
+                 [CH4_NOTE, "Rows: repeated + team, piecewise (+5 then +0.5) + team, single + team, single + active "
+                            "sharing (conf/reward/*.yaml)."])
+
+
 TABLES: dict[str, Table] = {t.name: t for t in (_fig3_3(), _table3_2(), _table3_3(), _table3_4(), _table3_5(),
-                                                 _table3_6(), _table3_7(), _table_a3())}
+                                                 _table3_6(), _table3_7(), _table_a3(), _table4_1(), _table4_2(),
+                                                 _table4_4(), _table4_5())}

@@ -99,7 +99,7 @@ def test_thesis_values_cover_every_printed_cell():
     for name, table in TABLES.items():
         keys = {(e.row, e.column) for e in table.entries}
         printed = {(r, c) for r, cols in values.get(name, {}).items() for c in cols}
-        ours_only = {k for k in keys if "(ours)" in k[0]}
+        ours_only = {k for k in keys if "(ours)" in k[0] or "(ours)" in k[1]}  # rows or columns of ours only
         if name == "fig3_3":
             assert not printed
             continue

@@ -210,3 +210,37 @@ def test_wandb_sweep_files_compose(sweep_file):
         obj = OmegaConf.to_object(cfg)
         assert isinstance(obj, RunConfig) and obj.experiment == sweep_file.stem
         validate(obj)
+
+
+# Chapter 4 (env=async_satellite): 20-step episodes instead of 125, to keep the smoke runs short.
+CH4_FAST = (*FAST, "env.episode_length=20")
+
+
+def test_table4_1_and_4_5_async_experiments(tmp_path):
+    sweep = tmp_path / "t41"
+    run_table("table4_1", sweep, fast=CH4_FAST)
+    assert statuses(sweep) == {"ok"}
+    cfg = yaml.safe_load((job(sweep, "method=spacemarl") / ".hydra" / "config.yaml").read_text())
+    ours = yaml.safe_load((job(sweep, "method=asynccomarl") / ".hydra" / "config.yaml").read_text())
+    assert (cfg["env"]["mu_max"], cfg["env"]["n_agents"], cfg["algorithm"]["name"]) == (5, 3, "spacemarl")
+    assert (ours["algorithm"]["name"], ours["model"]["actor_sharing"], ours["model"]["critic_own_observation"]) == \
+        ("asynccomarl", "individual", True)
+    sweep = tmp_path / "t45"
+    run_table("table4_5", sweep, "reward=repeated,single_active", fast=CH4_FAST)
+    ran = {r["row"]: r["status"] for r in report_rows(sweep) if r["column"] == "S%"}
+    assert ran == {"Repeated": "ok", "Piecewise": "not run", "Single": "not run", "Single + Active": "ok"}
+    env = yaml.safe_load((job(sweep, "reward=repeated") / ".hydra" / "config.yaml").read_text())["env"]
+    assert (env["reward_variant"], env["share"]) == ("repeated", "team")
+
+
+def test_table4_2_and_4_4_cells(tmp_path):
+    sweep = tmp_path / "t42"
+    run_table("table4_2", sweep, "env.n_agents=3", fast=CH4_FAST)
+    ran = {r["row"]: r["status"] for r in report_rows(sweep) if r["column"] == "S%"}
+    assert ran["N = 3 | AsyncCoMARL"] == "ok" and ran["N = 10 | AsyncCoMARL"] == "not run"
+    sweep = tmp_path / "t44"
+    run_table("table4_4", sweep, "env.max_active=2", "env.n_agents=4", fast=CH4_FAST)
+    rows = {(r["row"], r["column"]): r["status"] for r in report_rows(sweep)}
+    assert rows[("2", "# col")] in ("ok", "failed") and rows[("3", "S%")] == "not run"
+    marl = yaml.safe_load((job(sweep, "method=asynccomarl_marl") / ".hydra" / "config.yaml").read_text())
+    assert (marl["model"]["graph_encoder"], marl["env"]["max_active"]) == ("mean", 2)
