@@ -154,3 +154,19 @@ def test_individual_actors_need_the_training_team_size(tmp_path):
     cfg = run_cfg(tmp_path)
     with pytest.raises(ConfigError, match="eval_n_agents"):
         validate(replace(cfg, eval_n_agents=[5]))
+
+
+def test_tiny_async_problem_is_learned(tmp_path):
+    """One agent acting every 1-3 steps (ground dynamics, no obstacles, 150 m goal radius, 25 steps):
+    learning from its own decisions gets there; random stays below 0.3."""
+    from spacemarl.algorithms.random import RandomConfig
+    env = AsyncEnvConfig(dynamics="ground", n_agents=1, n_obstacles=0, goal_radius_km=0.15, episode_length=25,
+                         mu_max=3)
+    b = replace(BUDGETS["smoke"], num_envs=32, total_frames=32 * 50 * 25, eval_every=1000, checkpoint_every=1000,
+                eval_episodes=100)
+    cfg = validate(RunConfig(env=env, algorithm=MAPPOConfig(name="asynccomarl", ppo_epochs=4), model=ASYNC_MODEL,
+                             budget=b, run_dir=str(tmp_path), logger=LoggerConfig(backends=["csv"], progress_bar=False)))
+    ev = train(cfg)["final_eval"]
+    rnd = train(replace(cfg, algorithm=RandomConfig(), run_dir=str(tmp_path / "r")))
+    assert rnd["final_eval"]["success_rate"] < 0.3
+    assert ev["success_rate"] >= 0.8, ev
