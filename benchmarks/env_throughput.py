@@ -2,7 +2,8 @@
 
 Prints env-steps/s and agent-steps/s for B in {64, 1024, 4096}, N in {3, 10}, M = 3,
 info_mode=graph, torch threads 1 and 2, and a raw-torch CW kernel (state @ Phi^T + burn) beside it.
-Usage: python benchmarks/env_throughput.py [--quick] [--backend auto|numba|torch]
+Then the async env (SPEC 7) beside the synchronous one at B=4096, N=3 (issue 12's >= 50 % floor).
+Usage: python benchmarks/env_throughput.py [--quick] [--backend auto|numba|torch] [--async-only]
 """
 from __future__ import annotations
 
@@ -44,6 +45,47 @@ def time_env(b: int, n: int, steps: int, backend: str, info_mode: str = "graph")
         return b * steps / (time.perf_counter() - t0)
 
 
+def time_async_env(b: int, n: int, steps: int, backend: str, **settings) -> float:
+    """As :func:`time_env`, for the asynchronous env (SPEC 7) wrapping the same satellite env."""
+    from spacemarl.envs import AsyncEnvConfig
+    from spacemarl.envs.registry import build_env
+    env = build_env(AsyncEnvConfig(n_agents=n, n_obstacles=3, info_mode="graph", backend=backend, **settings),
+                    num_envs=b, seed=0)
+    gen = torch.Generator().manual_seed(0)
+    actions = torch.randint(0, 5, (16, b, n), generator=gen)
+    td = env.reset()
+    with torch.no_grad():
+        for k in range(20):
+            td.set(("agents", "action"), actions[k % 16])
+            _, td = env.step_and_maybe_reset(td)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            td.set(("agents", "action"), actions[k % 16])
+            _, td = env.step_and_maybe_reset(td)
+        return b * steps / (time.perf_counter() - t0)
+
+
+def async_rows(backend: str, quick: bool) -> None:
+    """Issue 12: the async env keeps >= 50 % of the synchronous env's rate at B=4096, N=3 (same run)."""
+    steps = 100 if quick else 400
+    print("
+async env (SPEC 7) beside the synchronous env, B=4096, N=3, M=3, alternating, best of 3")
+    print(f"{'threads':>7} {'variant':<34} {'env-steps/s':>12} {'vs sync':>8}")
+    variants = (("sync", None), ("async (defaults)", {}),
+                ("async max_active=2, accumulate", {"max_active": 2, "between_decisions": "accumulate"}))
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        best = {name: 0.0 for name, _ in variants}
+        for _ in range(3):
+            for name, kw in variants:
+                rate = time_env(4096, 3, steps, backend) if kw is None else time_async_env(4096, 3, steps, backend, **kw)
+                best[name] = max(best[name], rate)
+        for name, _ in variants:
+            ratio = best[name] / best["sync"]
+            flag = "" if name == "sync" else ("  met (>= 50 %)" if ratio >= 0.5 else "  BELOW 50 %")
+            print(f"{threads:>7} {name:<34} {best[name]:>12.3g} {ratio:>7.0%}{flag}", flush=True)
+
+
 def time_raw_kernel(b: int, n: int, steps: int) -> float:
     env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=1, info_mode="local")
     phi_t, table = env._phi.T.contiguous(), env._burn_table
@@ -60,11 +102,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer steps (a rough number)")
     ap.add_argument("--backend", default="auto", choices=BACKENDS, help="env step implementation")
     ap.add_argument("--no-tune-malloc", action="store_true", help="keep glibc's default allocator settings")
+    ap.add_argument("--async-only", action="store_true", help="only the async env's rows (issue 12)")
     args = ap.parse_args()
     tuned = False if args.no_tune_malloc else tune_allocator()
     print(f"allocator tuned: {tuned}")
     backend = make_env(num_envs=1, backend=args.backend).backend
     print(f"torch {torch.__version__}, backend {backend}, info_mode=graph, M=3, cw rendezvous")
+    if args.async_only:
+        async_rows(args.backend, args.quick)
+        return
     print(f"{'threads':>7} {'B':>5} {'N':>3} {'env-steps/s':>12} {'agent-steps/s':>14} {'raw CW kernel':>14}  floor")
     for threads in (1, 2):
         torch.set_num_threads(threads)
@@ -75,6 +121,7 @@ def main() -> None:
                 raw = time_raw_kernel(b, n, steps)
                 print(f"{threads:>7} {b:>5} {n:>3} {rate:>12.3g} {rate * n:>14.3g} {raw:>14.3g}  "
                       f"{floor_check(b, n, rate)}", flush=True)
+    async_rows(args.backend, args.quick)
 
 
 if __name__ == "__main__":

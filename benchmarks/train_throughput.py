@@ -22,6 +22,7 @@ Usage: python benchmarks/train_throughput.py [--iterations 3] [--epochs 10] [--n
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import multiprocessing as mp
 import os
 import resource
@@ -42,19 +43,29 @@ PPO = ("spacemarl", "rmappo")
 # Off-policy learners: (model settings, info_mode) of their conf/method/<name>.yaml.
 OFF_POLICY = {"vdn": ({}, "global"), "qmix": ({}, "global"), "rmaddpg": ({}, "global"), "matd3": ({}, "global"),
               "dgn": ({"hidden": 128, "recurrent": False}, "graph")}
+# The asynchronous env (SPEC 7, 125-step episodes, no obstacles): AsyncCoMARL (conf/method/asynccomarl.yaml)
+# and the synchronous SpaceMARL learner beside it on the same env (Table 4.1).
+ASYNC = {"asynccomarl": ("asynccomarl", {"actor_sharing": "individual", "critic_own_observation": True}),
+         "spacemarl_async": ("spacemarl", {})}
 
 
 def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, seed: int = 0,
                collector: str = "direct", workers: int = 1) -> Experiment:
     """The benchmark's training setup (SPEC 5 hyperparameters, budget defaults) on one path."""
-    if algorithm in OFF_POLICY:
+    env = EnvConfig(n_agents=n_agents, n_obstacles=3)
+    if algorithm in ASYNC:
+        from spacemarl.envs import AsyncEnvConfig
+        name, extra = ASYNC[algorithm]
+        algo, model = MAPPOConfig(name=name, ppo_epochs=epochs, fast_update=fast), ModelConfig(name="graph", **extra)
+        env, info = AsyncEnvConfig(n_agents=n_agents), "graph"
+    elif algorithm in OFF_POLICY:
         from spacemarl.algorithms import algorithm_entry
         extra, info = OFF_POLICY[algorithm]
         algo, model = algorithm_entry(algorithm)[1](name=algorithm), ModelConfig(name="mlp", **extra)
     else:
         name, info = ("graph", "graph") if algorithm == "spacemarl" else ("mlp", "global")
         algo, model = MAPPOConfig(name=algorithm, ppo_epochs=epochs, fast_update=fast), ModelConfig(name=name)
-    cfg = validate(RunConfig(env=EnvConfig(n_agents=n_agents, n_obstacles=3, info_mode=info), algorithm=algo,
+    cfg = validate(RunConfig(env=replace(env, info_mode=info), algorithm=algo,
                              model=model, budget=BudgetConfig(num_envs=num_envs), seed=seed,
                              logger=LoggerConfig(backends=[], progress_bar=False), run_dir=tempfile.mkdtemp(),
                              collector=CollectorConfig(backend=collector, workers=workers)))
@@ -161,7 +172,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--num-envs", type=int, default=128, help="parallel worlds (budget=thesis: 128)")
     ap.add_argument("--agents", type=int, nargs="+", default=[3, 10])
-    ap.add_argument("--algorithms", nargs="+", default=list(PPO), choices=list(PPO) + list(OFF_POLICY))
+    ap.add_argument("--algorithms", nargs="+", default=list(PPO), choices=list(PPO) + list(ASYNC) + list(OFF_POLICY))
     ap.add_argument("--path", default="both", choices=["both", "old", "new"])
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     ap.add_argument("--rss", action="store_true", help="also the peak memory of each path alone")
@@ -176,15 +187,15 @@ def main() -> None:
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()} (OMP_WAIT_POLICY="
           f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}), worlds {args.num_envs}, PPO epochs {args.epochs}, rollout "
           f"2 episodes/iteration, {args.iterations} timed iterations per path (alternating)")
-    head = f"{'algorithm':<11}{'N':>3}{'path':>6}{'end-to-end steps/s':>20}{'collect steps/s':>17}{'update steps/s':>16}"
+    head = f"{'algorithm':<15}{'N':>3}{'path':>6}{'end-to-end steps/s':>20}{'collect steps/s':>17}{'update steps/s':>16}"
     print(head + ("    speed-up" if len(paths) == 2 else "") + ("   peak RSS MB" if args.rss else ""), flush=True)
     for algorithm in args.algorithms:
         for n in args.agents:
-            own = paths if algorithm in PPO else ["new"]  # the off-policy learners have one path
+            own = paths if algorithm in PPO or algorithm in ASYNC else ["new"]  # off-policy: one path
             res = measure(algorithm, n, args.iterations, args.epochs, args.num_envs, own)
             for p in own:
                 e2e, col, upd = res[p]
-                line = f"{algorithm:<11}{n:>3}{p:>6}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}"
+                line = f"{algorithm:<15}{n:>3}{p:>6}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}"
                 if len(paths) == 2:
                     line += f"{e2e / res['old'][0]:>11.2f}x" if p == "new" and "old" in res else " " * 12
                 if args.rss:
@@ -192,7 +203,7 @@ def main() -> None:
                 print(line, flush=True)
     if args.collectors:
         print(f"\nnew path by collector.backend ({args.workers} workers for process / ray)")
-        print(f"{'algorithm':<11}{'N':>3}{'collector':>12}{'end-to-end steps/s':>20}{'collect steps/s':>17}"
+        print(f"{'algorithm':<15}{'N':>3}{'collector':>12}{'end-to-end steps/s':>20}{'collect steps/s':>17}"
               f"{'update steps/s':>16}", flush=True)
         for algorithm in args.algorithms:
             for n in args.agents:
@@ -200,7 +211,7 @@ def main() -> None:
                                          args.workers)
                 for c, (e2e, col, upd) in res.items():
                     label = c if c == "direct" else f"{c} x{args.workers}"
-                    print(f"{algorithm:<11}{n:>3}{label:>12}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}", flush=True)
+                    print(f"{algorithm:<15}{n:>3}{label:>12}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}", flush=True)
 
 
 if __name__ == "__main__":
