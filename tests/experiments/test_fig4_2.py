@@ -23,7 +23,7 @@ def _compose(overrides):
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    """+experiment=fig4_2 at a tiny budget: trains SpaceMARL on async_satellite (n = 5), then draws."""
+    """+experiment=fig4_2 at a tiny budget: trains AsyncCoMARL on async_satellite (n = 5), then draws."""
     from spacemarl.run import run
     out = tmp_path_factory.mktemp("fig4_2")
     summary = run(_compose(["+experiment=fig4_2", *FAST, f"run_dir={out}"]))
@@ -38,7 +38,7 @@ def test_experiment_config():
     cfg = OmegaConf.to_object(_compose(["+experiment=fig4_2", "budget=quick"]))
     assert isinstance(cfg.env, AsyncEnvConfig) and cfg.env.n_agents == 5
     assert (cfg.entry, cfg.experiment, cfg.algorithm.name, cfg.model.name, cfg.env.info_mode) == \
-        ("fig4_2", "fig4_2", "spacemarl", "graph", "graph")
+        ("fig4_2", "fig4_2", "asynccomarl", "graph", "graph")
 
 
 def test_experiment_writes_figure(run_dir):

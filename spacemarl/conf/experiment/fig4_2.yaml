@@ -5,11 +5,10 @@
 # <run dir>/fig4_2.png from the run's checkpoint (entry fig4_2: spacemarl/report/fig4_2.py; redraw with
 # `python -m spacemarl.report.fig4_2 <run dir>` or `python -m spacemarl.evaluate checkpoint=<run dir>
 # attention=fig.png`).
-# The learner is the one `/method` entry below: SpaceMARL (the synchronous graph learner, Table 4.1)
-# until AsyncCoMARL lands; then swap it here or on the command line (method=<name>).
+# The learner is the one `/method` entry below, AsyncCoMARL (any graph method works: method=<name>).
 #   python -m spacemarl.run +experiment=fig4_2 budget=quick [seed=S]
 defaults:
-  - /method: spacemarl
+  - /method: asynccomarl
   - override /env: async_satellite
 
 experiment: fig4_2
