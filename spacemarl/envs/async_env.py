@@ -31,6 +31,7 @@ from torchrl.data import Categorical
 from torchrl.envs import EnvBase
 
 from spacemarl.envs import metrics as M
+from spacemarl.envs import schedule
 from spacemarl.envs.config import EnvConfig
 from spacemarl.envs.satellite_env import SatelliteEnv
 from spacemarl.errors import ConfigError, check_choice, check_range
@@ -155,8 +156,8 @@ class AsyncSatelliteEnv(EnvBase):
         m = idx.numel()
         if m > 0:
             rng = self.inner.rng
-            s["mu"][idx] = torch.randint(1, self.cfg.mu_max + 1, (m, n), generator=rng).to(self.device)
-            s["rank"][idx] = torch.rand(m, n, generator=rng).argsort(-1).to(self.device)
+            s["mu"][idx] = schedule.draw_intervals((m, n), self.cfg.mu_max, rng, self.device)
+            s["rank"][idx] = schedule.draw_priority((m, n), rng, self.device)
             s["next_due"][idx] = 0
             s["valid"][idx] = True
             s["comm"][idx] = 0.0
@@ -177,11 +178,11 @@ class AsyncSatelliteEnv(EnvBase):
         action = torch.where(active, action, 0)
         # SPEC 7 silent on the schedule after a deferral: chosen the next decision mu_i after the
         # actual (deferred) one, not on the original grid
-        s["next_due"].copy_(torch.where(active, t + s["mu"], s["next_due"]))
+        s["next_due"].copy_(schedule.next_due_after(t, s["next_due"], active, s["mu"]))
         if cfg.mu_resample == "action":
             # a fresh interval at each action, used from the agent's next decision on (the first
             # interval is the reset draw)
-            fresh = torch.randint(1, cfg.mu_max + 1, active.shape, generator=self.inner.rng).to(self.device)
+            fresh = schedule.draw_intervals(active.shape, cfg.mu_max, self.inner.rng, self.device)
             s["mu"].copy_(torch.where(active, fresh, s["mu"]))
         inner_td = TensorDict._new_unsafe(
             {"agents": TensorDict._new_unsafe({"action": action}, batch_size=active.shape, device=self.device)},
@@ -209,16 +210,11 @@ class AsyncSatelliteEnv(EnvBase):
     # ------------------------------------------------------------------ rules
     def _schedule(self) -> None:
         """``active`` [B, N] at the inner env's current step from the schedule state (pure)."""
-        s, t, k, n = self._s, self.inner.t.unsqueeze(-1), self.cfg.max_active, self.n_agents
-        due = (t >= s["next_due"]) & s["valid"]
-        if 0 < k < n:
-            # due agents that waited longest (steps past their due time) first, ties by the world's
-            # random rank; the others are deferred by one step (still due at t + 1)
-            waited = (t - s["next_due"]).clamp_min(0)
-            score = torch.where(due, waited * n + (n - 1 - s["rank"]), -1)
-            place = score.argsort(-1, descending=True).argsort(-1)
-            due = due & (place < k)
-        s["active"].copy_(due)
+        s = self._s
+        # due agents that waited longest first, ties by the world's random rank; the others are
+        # deferred by one step (spacemarl.envs.schedule, shared with env=rover_tower)
+        s["active"].copy_(schedule.active_agents(self.inner.t.unsqueeze(-1), s["next_due"], s["valid"], s["rank"],
+                                                 self.cfg.max_active))
 
     def _mask_graph(self, agents: TensorDictBase) -> torch.Tensor:
         """Set the masks and the masked graph in ``agents`` (the inner observation, in place);
