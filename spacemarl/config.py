@@ -228,6 +228,9 @@ def register_configs() -> None:
     # the asynchronous Cooperative Navigation family (SPEC 7): env=async_satellite
     from spacemarl.envs.async_env import AsyncEnvConfig
     cs.store(group="env", name="async_satellite", node=AsyncEnvConfig())
+    # Rover-Tower (SPEC 7, the MAAC scenario; its own family): env=rover_tower
+    from spacemarl.envs.rover_tower import RoverTowerConfig
+    cs.store(group="env", name="rover_tower", node=RoverTowerConfig())
     for t in task_names():
         cs.store(group="task", name=t, node={"task": t}, package="env")
     for m in INFO_MODES:

@@ -7,10 +7,12 @@ from spacemarl.envs.registry import build_env, env_families, register_env_family
 from spacemarl.envs.satellite_env import ENTITY_TYPES, SatelliteEnv
 
 from spacemarl.envs.async_env import AsyncEnvConfig, AsyncSatelliteEnv  # noqa: E402
+from spacemarl.envs.rover_tower import RoverTowerConfig, RoverTowerEnv  # noqa: E402
 
 register_env_family("satellite", EnvConfig, SatelliteEnv)
 register_env_family("async_satellite", AsyncEnvConfig, AsyncSatelliteEnv)
+register_env_family("rover_tower", RoverTowerConfig, RoverTowerEnv)
 
 __all__ = ["EnvConfig", "make_env", "env_from_config", "SatelliteEnv", "to_pyg_batch", "METRIC_NAMES",
            "ENTITY_TYPES", "finished_episodes", "summarise", "build_env", "env_families", "register_env_family",
-           "AsyncEnvConfig", "AsyncSatelliteEnv"]
+           "AsyncEnvConfig", "AsyncSatelliteEnv", "RoverTowerConfig", "RoverTowerEnv"]

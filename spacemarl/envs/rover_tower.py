@@ -1,0 +1,392 @@
+"""Rover-Tower (SPEC 7; Iqbal & Sha 2019): rovers that cannot see, towers that cannot move.
+
+The MAAC repository's scenario ``envs/mpe_scenarios/multi_speaker_listener.py`` (4 "listeners",
+4 "speakers", 6 landmarks), batched over worlds and agents, with two agent groups:
+
+* ``rovers`` (n_pairs): movable, silent; observation [tower one-hot n_pairs, last tower message 5,
+  own pos 2, own vel 2]; actions 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y (MPE's discrete action order).
+* ``towers`` (n_pairs): immovable; observation [rover one-hot n_pairs, rover pos 2, goal pos 2];
+  action: one of 5 messages, delivered (one-hot) in its rover's next observation.
+
+Each episode pairs towers and rovers at random and gives each pair an independent goal landmark
+(two pairs may share one). Both members of a pair receive -|rover - goal|^2, +10 while
+|rover - goal|^2 < 0.1725 (= 1.5 (0.075 + 0.04), the rover and landmark sizes). MPE physics:
+v <- v (1 - damping) + a dt, |v| clipped to max_speed, p <- p + v dt.
+
+``mode: async``: every agent (rovers and towers alike) acts on SPEC 7's schedule
+(:mod:`spacemarl.envs.schedule`); an inactive rover applies no force (coasts), a message passes
+only when both members of its pair act at t; f_comm counts the pair channels that pass.
+
+Metrics (``metric_names``): success_rate (every rover within sqrt(0.1725) of its goal at some
+step), success_end_rate, episode_fraction (SPEC 6 T over the rovers), reward (the pairs' rewards
+summed over pairs and steps), reward_per_agent (per agent: each pair's two members receive the
+same), comm_frequency. Collisions are left out: the task has none (SPEC 7, thesis 703).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from spacemarl.envs import schedule
+from spacemarl.errors import ConfigError, check_choice, check_range
+
+MODES = ("sync", "async")
+MU_RESAMPLE = ("episode", "action")
+BETWEEN_DECISIONS = ("drop", "accumulate")
+INFO_MODES = ("local",)
+N_MESSAGES = 5  # MAAC scenario: world.dim_c = 5
+N_ACTIONS = 5  # MPE discrete movement: no-op, +x, -x, +y, -y
+METRIC_NAMES = ("success_rate", "success_end_rate", "episode_fraction", "reward", "reward_per_agent",
+                "comm_frequency")
+SUCCESS, SUCCESS_END, EPISODE_FRACTION, REWARD, REWARD_PER_AGENT, COMM = range(len(METRIC_NAMES))
+
+
+@dataclass
+class RoverTowerConfig:
+    """Rover-Tower settings (``env=rover_tower``); defaults are SPEC 7's."""
+
+    n_pairs: int = 4  # rovers = towers = n_pairs
+    n_landmarks: int = 6
+    mode: str = "sync"  # sync: every agent acts every step; async: SPEC 7 intervals
+    episode_length: int = 0  # 0: SPEC 7's, 25 (sync) or 125 (async)
+    # MPE physics (MAAC scenario: accel 1.5, max_speed 1.0, initial_mass 1.0; MPE core: dt 0.1, damping 0.25)
+    dt: float = 0.1
+    damping: float = 0.25
+    max_speed: float = 1.0
+    accel: float = 1.5
+    accel_quirk: bool = False  # MAAC's fork applies accel twice (effective accel^2 = 2.25)
+    goal_threshold_sq: float = 0.1725  # MAAC: dist^2 < (0.075 + 0.04) * 1.5
+    goal_bonus: float = 10.0
+    # SPEC 7 silent on the arena: MAAC's scenario, U[-1, 1]^2 for rovers, towers and landmarks
+    arena: float = 1.0
+    # async mode (SPEC 7, as env=async_satellite)
+    mu_max: int = 5
+    mu_resample: str = "episode"
+    max_active: int = 0  # at most this many agents (rovers and towers together) act at a step; 0: no limit
+    between_decisions: str = "drop"  # an agent's rewards between its decisions: drop or accumulate
+    # the observations are fixed by SPEC 7 (each agent's own); ``info_mode=local`` is accepted so the
+    # platform's info_mode group composes with this env
+    info_mode: str = "local"
+
+    @property
+    def steps_per_episode(self) -> int:
+        return self.episode_length or (25 if self.mode == "sync" else 125)
+
+    @property
+    def n_agents(self) -> int:
+        return 2 * self.n_pairs
+
+    def describe(self) -> str:
+        s = f"rover_tower/{self.mode}, pairs={self.n_pairs}, T={self.steps_per_episode}"
+        if self.mode == "async":
+            s += f", mu<={self.mu_max}" + (f", k={self.max_active}" if self.max_active else "")
+        return s + (", accel_quirk" if self.accel_quirk else "")
+
+    def validate(self) -> "RoverTowerConfig":
+        p = "env."
+        check_choice(p + "mode", self.mode, MODES)
+        check_range(p + "n_pairs", self.n_pairs, 1)
+        check_range(p + "n_landmarks", self.n_landmarks, 1)
+        check_range(p + "episode_length", self.episode_length, 0)
+        for key in ("dt", "max_speed", "accel", "arena", "goal_threshold_sq"):
+            check_range(p + key, getattr(self, key), 0.0, low_inclusive=False)
+        check_range(p + "damping", self.damping, 0.0, 1.0)
+        check_choice(p + "accel_quirk", self.accel_quirk, (False, True))
+        check_range(p + "mu_max", self.mu_max, 1)
+        check_choice(p + "mu_resample", self.mu_resample, MU_RESAMPLE)
+        check_range(p + "max_active", self.max_active, 0)
+        check_choice(p + "between_decisions", self.between_decisions, BETWEEN_DECISIONS)
+        check_choice(p + "info_mode", self.info_mode, INFO_MODES)
+        if self.mode == "sync":
+            for key, default in (("mu_max", 5), ("mu_resample", "episode"), ("max_active", 0),
+                                 ("between_decisions", "drop")):
+                if getattr(self, key) != default:
+                    raise ConfigError(f"env.{key}={getattr(self, key)!r} is a setting of env.mode=async; "
+                                      f"env.mode=sync needs env.{key}={default!r} (valid modes: {', '.join(MODES)})")
+        return self
+
+
+def _action_indices(action: torch.Tensor, b: int, n: int, group: str) -> torch.Tensor:
+    """Indices [B, n] (long) from indices, [B, n, 1] indices or [B, n, 5] one-hot."""
+    if action.dim() == 3 and action.shape[-1] == N_ACTIONS:
+        action = action.to(torch.uint8).argmax(-1)
+    elif action.dim() == 3 and action.shape[-1] == 1:
+        action = action.squeeze(-1)
+    if tuple(action.shape) != (b, n):
+        raise ValueError(f"{group} action shape {tuple(action.shape)} is not valid; valid: ({b}, {n}) indices, "
+                         f"({b}, {n}, 1) indices or ({b}, {n}, {N_ACTIONS}) one-hot")
+    action = action.to(torch.long)
+    bad = action[(action < 0) | (action >= N_ACTIONS)]
+    if bad.numel():
+        raise ValueError(f"{group} action {int(bad[0])} is out of range; valid: 0..{N_ACTIONS - 1}")
+    return action
+
+
+class RoverTowerEnv(EnvBase):
+    """TorchRL env over ``num_envs`` Rover-Tower worlds (SPEC 7), groups ``rovers`` and ``towers``."""
+
+    metric_names = METRIC_NAMES
+
+    def __init__(self, cfg: RoverTowerConfig, num_envs: int = 64, seed: int | None = 0,
+                 dtype: torch.dtype = torch.float32, device: str | torch.device = "cpu"):
+        cfg.validate()
+        check_range("num_envs", num_envs, 1)
+        super().__init__(batch_size=torch.Size([num_envs]), device=torch.device(device))
+        self.cfg, self.dtype = cfg, dtype
+        b, n, lm, dev = num_envs, cfg.n_pairs, cfg.n_landmarks, self.device
+        self.n_pairs, self.n_landmarks = n, lm
+        self.steps_per_episode = cfg.steps_per_episode
+        self.rng = torch.Generator()  # the env's one random stream, on CPU (seeded, checkpointed)
+        f = dict(dtype=dtype, device=dev)
+        long = dict(dtype=torch.long, device=dev)
+        boolean = dict(dtype=torch.bool, device=dev)
+        obs_dims = {"rovers": n + N_MESSAGES + 4, "towers": n + 4}
+        obs, act, rew = {}, {}, {}
+        for g, d in obs_dims.items():
+            obs[g] = Composite(observation=Unbounded((b, n, d), **f),
+                               active=Categorical(2, shape=(b, n), **boolean),
+                               valid=Categorical(2, shape=(b, n), **boolean), shape=(b, n), device=dev)
+            act[g] = Composite(action=Categorical(N_ACTIONS, shape=(b, n), **long), shape=(b, n), device=dev)
+            rew[g] = Composite(reward=Unbounded((b, n, 1), **f), shape=(b, n), device=dev)
+        self.observation_spec = Composite(**obs, episode_metrics=Unbounded((b, len(METRIC_NAMES)), **f),
+                                          shape=(b,), device=dev)
+        self.action_spec = Composite(**act, shape=(b,), device=dev)
+        self.reward_spec = Composite(**rew, shape=(b,), device=dev)
+        self.done_spec = Composite(done=Categorical(2, shape=(b, 1), **boolean),
+                                   terminated=Categorical(2, shape=(b, 1), **boolean),
+                                   truncated=Categorical(2, shape=(b, 1), **boolean), shape=(b,), device=dev)
+        # World state, in a dict (assigning attributes of an nn.Module is slow); pairs are indexed by tower.
+        self._s = {
+            "t": torch.zeros(b, **long),
+            "rover_pos": torch.zeros(b, n, 2, **f), "rover_vel": torch.zeros(b, n, 2, **f),
+            "tower_pos": torch.zeros(b, n, 2, **f), "landmarks": torch.zeros(b, lm, 2, **f),
+            "tower_rover": torch.arange(n, **long).expand(b, n).clone(),  # the rover of tower i
+            "rover_tower": torch.arange(n, **long).expand(b, n).clone(),  # the tower of rover r
+            "goal": torch.zeros(b, n, **long),  # the goal landmark of tower i's pair
+            "message": torch.zeros(b, n, N_MESSAGES, **f),  # the last message each rover received
+            # the schedule of the 2 n agents: rovers 0..n-1, then towers n..2n-1
+            "mu": torch.ones(b, 2 * n, **long), "next_due": torch.zeros(b, 2 * n, **long),
+            "rank": torch.arange(2 * n, **long).expand(b, 2 * n).clone(),
+            "active": torch.ones(b, 2 * n, **boolean), "valid": torch.ones(b, 2 * n, **boolean),
+            # per pair: reached (0/1), first arrival step, reward so far; per world: channels passed
+            "reached": torch.zeros(b, n, **boolean), "arrival": torch.zeros(b, n, **f),
+            "reward": torch.zeros(b, n, **f), "comm": torch.zeros(b, **f),
+        }
+        self._eye = torch.eye(N_MESSAGES, **f)
+        self._eye_n = torch.eye(n, **f)
+        self.accel_effective = cfg.accel * cfg.accel if cfg.accel_quirk else cfg.accel
+        # learners: rewards at an agent's steps between two decisions belong to the earlier one
+        self.rewards_between_decisions = cfg.mode == "async" and cfg.between_decisions == "accumulate"
+        self.set_seed(0 if seed is None else seed)
+
+    # ------------------------------------------------------------------ TorchRL API
+    def _set_seed(self, seed: int | None) -> None:
+        self.rng.manual_seed(int(0 if seed is None else seed))
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        s, cfg = self._s, self.cfg
+        b, n, lm = self.batch_size[0], self.n_pairs, self.n_landmarks
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(-1)
+            if bool(mask.all()):
+                mask = None
+        idx = torch.arange(b, device=self.device) if mask is None else mask.nonzero().squeeze(-1)
+        m = idx.numel()
+        if m > 0:
+            rng, dev, dt, a = self.rng, self.device, self.dtype, cfg.arena
+
+            def uniform(*shape):
+                return ((torch.rand(*shape, generator=rng, dtype=torch.float64) * 2 - 1) * a).to(dev, dt)
+
+            # MAAC reset_world: a random rover for each tower (np.random.shuffle), a goal landmark per
+            # pair drawn independently (np.random.choice: two pairs may share one), then every agent
+            # U[-1, 1]^2 at rest and the landmarks U[-1, 1]^2.
+            perm = torch.rand(m, n, generator=rng).argsort(-1).to(dev)
+            s["tower_rover"][idx] = perm
+            s["rover_tower"][idx] = perm.argsort(-1)
+            s["goal"][idx] = torch.randint(0, lm, (m, n), generator=rng).to(dev)
+            s["rover_pos"][idx] = uniform(m, n, 2)
+            s["tower_pos"][idx] = uniform(m, n, 2)
+            s["landmarks"][idx] = uniform(m, lm, 2)
+            s["rover_vel"][idx] = 0.0
+            s["message"][idx] = 0.0  # MAAC: state.c = zeros at reset
+            s["t"][idx] = 0
+            s["reached"][idx] = False
+            s["arrival"][idx] = 0.0
+            s["reward"][idx] = 0.0
+            s["comm"][idx] = 0.0
+            if cfg.mode == "async":
+                s["mu"][idx] = schedule.draw_intervals((m, 2 * n), cfg.mu_max, rng, dev)
+                s["rank"][idx] = schedule.draw_priority((m, 2 * n), rng, dev)
+                s["next_due"][idx] = 0
+        self._schedule()
+        out = self._observe()
+        false = torch.zeros(b, 1, dtype=torch.bool, device=self.device)
+        out.update({"episode_metrics": torch.zeros(b, len(METRIC_NAMES), dtype=self.dtype, device=self.device),
+                    "done": false, "terminated": false.clone(), "truncated": false.clone()})
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        s, cfg = self._s, self.cfg
+        b, n = self.batch_size[0], self.n_pairs
+        a_rover = _action_indices(tensordict.get(("rovers", "action")), b, n, "rovers")
+        a_tower = _action_indices(tensordict.get(("towers", "action")), b, n, "towers")
+        active = s["active"].clone()  # the agents acting at this step t
+        act_rover, act_tower = active[:, :n], active[:, n:]
+        # an inactive rover applies no force (SPEC 7: a = null) and coasts
+        a_rover = torch.where(act_rover, a_rover, 0)
+        # MPE environment._set_action: u = [a1 - a2, a3 - a4] * accel (sensitivity); core.integrate_state:
+        # v (1 - damping) + u / mass dt, speed clipped to max_speed, p + v dt (mass 1)
+        u = torch.stack([(a_rover == 1).to(self.dtype) - (a_rover == 2).to(self.dtype),
+                         (a_rover == 3).to(self.dtype) - (a_rover == 4).to(self.dtype)], -1)
+        vel = s["rover_vel"] * (1.0 - cfg.damping) + u * (self.accel_effective * cfg.dt)
+        speed = vel.norm(dim=-1, keepdim=True)
+        vel = torch.where(speed > cfg.max_speed, vel / speed.clamp_min(1e-12) * cfg.max_speed, vel)
+        s["rover_vel"].copy_(vel)
+        s["rover_pos"].add_(vel * cfg.dt)
+        # messages: tower i's message reaches rover tower_rover[i] when both act at t (always in sync
+        # mode); the rover keeps its last received message otherwise
+        passed = act_tower & act_rover.gather(1, s["tower_rover"])  # per pair (tower index) [B, n]
+        rt = s["rover_tower"]
+        got = passed.gather(1, rt)  # per rover
+        sent = self._eye[a_tower.gather(1, rt)]  # its tower's message, one-hot [B, n, 5]
+        s["message"].copy_(torch.where(got.unsqueeze(-1), sent, s["message"]))
+        s["comm"].add_(passed.sum(-1).to(self.dtype))
+        t_acted = s["t"].unsqueeze(-1)
+        s["t"].add_(1)
+        # rewards per pair, after the step (MAAC calc_rewards)
+        d2 = self._pair_dist2()
+        within = d2 < cfg.goal_threshold_sq
+        r_pair = -d2 + cfg.goal_bonus * within.to(self.dtype)
+        s["reward"].add_(r_pair)
+        first = within & ~s["reached"]
+        s["arrival"].copy_(torch.where(first, s["t"].unsqueeze(-1).to(self.dtype), s["arrival"]))
+        s["reached"].logical_or_(within)
+        r_rover, r_tower = r_pair.gather(1, rt), r_pair
+        if cfg.mode == "async":
+            # SPEC 7: an agent stores its pair's reward at its own decision steps (dropped between
+            # them unless between_decisions=accumulate: then every step, carried by the learner)
+            if cfg.between_decisions == "drop":
+                r_rover = torch.where(act_rover, r_rover, 0.0)
+                r_tower = torch.where(act_tower, r_tower, 0.0)
+            s["next_due"].copy_(schedule.next_due_after(t_acted, s["next_due"], active, s["mu"]))
+            if cfg.mu_resample == "action":
+                fresh = schedule.draw_intervals(active.shape, cfg.mu_max, self.rng, self.device)
+                s["mu"].copy_(torch.where(active, fresh, s["mu"]))
+        self._schedule()
+        out = self._observe()
+        out["rovers"].set("reward", r_rover.unsqueeze(-1))
+        out["towers"].set("reward", r_tower.unsqueeze(-1))
+        done = (s["t"] >= self.steps_per_episode).unsqueeze(-1)
+        if bool(done.any()):
+            metrics = torch.where(done, self._episode_metrics(within), 0.0)
+        else:
+            metrics = torch.zeros(b, len(METRIC_NAMES), dtype=self.dtype, device=self.device)
+        out.update({"episode_metrics": metrics, "done": done, "terminated": torch.zeros_like(done),
+                    "truncated": done.clone()})
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    # ------------------------------------------------------------------ rules
+    def _schedule(self) -> None:
+        """``active`` [B, 2n] at the current step: everyone in sync mode, SPEC 7's schedule in async."""
+        s = self._s
+        if self.cfg.mode == "sync":
+            s["active"].fill_(True)
+        else:
+            s["active"].copy_(schedule.active_agents(s["t"].unsqueeze(-1), s["next_due"], s["valid"], s["rank"],
+                                                     self.cfg.max_active))
+
+    def _pair_goal(self) -> torch.Tensor:
+        """Goal position of each pair (tower index) [B, n, 2]."""
+        s = self._s
+        return s["landmarks"].gather(1, s["goal"].unsqueeze(-1).expand(-1, -1, 2))
+
+    def _pair_rover_pos(self) -> torch.Tensor:
+        s = self._s
+        return s["rover_pos"].gather(1, s["tower_rover"].unsqueeze(-1).expand(-1, -1, 2))
+
+    def _pair_dist2(self) -> torch.Tensor:
+        """|rover - goal|^2 per pair (tower index) [B, n]."""
+        return (self._pair_rover_pos() - self._pair_goal()).square().sum(-1)
+
+    def _observe(self) -> dict:
+        s, b, n = self._s, self.batch_size[0], self.n_pairs
+        rover_obs = torch.cat([self._eye_n[s["rover_tower"]], s["message"], s["rover_pos"], s["rover_vel"]], -1)
+        # MAAC speaker observation: listener index one-hot, listener position, goal landmark position
+        # (SPEC 7 silent on absolute vs relative positions: MAAC's absolute ones)
+        tower_obs = torch.cat([self._eye_n[s["tower_rover"]], self._pair_rover_pos(), self._pair_goal()], -1)
+        active, valid = s["active"], s["valid"]
+        out = {}
+        for g, ob, sl in (("rovers", rover_obs, slice(0, n)), ("towers", tower_obs, slice(n, 2 * n))):
+            out[g] = TensorDict._new_unsafe({"observation": ob, "active": active[:, sl].clone(),
+                                             "valid": valid[:, sl].clone()},
+                                            batch_size=torch.Size([b, n]), device=self.device)
+        return out
+
+    def _episode_metrics(self, within_now: torch.Tensor) -> torch.Tensor:
+        s, steps, n = self._s, self.steps_per_episode, self.n_pairs
+        reached = s["reached"]
+        frac = torch.where(reached, s["arrival"], torch.full_like(s["arrival"], steps)) / steps
+        team = s["reward"].sum(-1)
+        out = [reached.all(-1).to(self.dtype), within_now.all(-1).to(self.dtype), frac.mean(-1), team,
+               team / n,  # each pair's two members receive the pair's reward: per agent = per pair
+               s["comm"] / (n * steps)]
+        return torch.stack(out, -1)
+
+    # ------------------------------------------------------------------ user helpers
+    @property
+    def group_map(self) -> dict[str, list[str]]:
+        return {"rovers": [f"rover_{i}" for i in range(self.n_pairs)],
+                "towers": [f"tower_{i}" for i in range(self.n_pairs)]}
+
+    @property
+    def state(self) -> dict[str, torch.Tensor]:
+        """The world state tensors (read-only view: use :meth:`set_state` to change them)."""
+        return {k: v.clone() for k, v in self._s.items()}
+
+    @property
+    def intervals(self) -> torch.Tensor:
+        """Each agent's interval mu [B, 2n] (rovers, then towers); writable in place (hand-built scenes)."""
+        return self._s["mu"]
+
+    @property
+    def t(self) -> torch.Tensor:
+        return self._s["t"]
+
+    def pair_goal(self) -> torch.Tensor:
+        """Goal position of each pair (tower index) [B, n, 2]."""
+        return self._pair_goal()
+
+    def set_state(self, **kwargs: torch.Tensor) -> TensorDictBase:
+        """Overwrite parts of the world (hand-built scenes): any of ``rover_pos``, ``rover_vel``,
+        ``tower_pos``, ``landmarks``, ``tower_rover`` (the rover of each tower), ``goal`` (each pair's
+        landmark), ``message``, ``mu``, ``next_due``; returns the fresh observations."""
+        s = self._s
+        allowed = ("rover_pos", "rover_vel", "tower_pos", "landmarks", "tower_rover", "goal", "message", "mu",
+                   "next_due")
+        for k, v in kwargs.items():
+            if k not in allowed:
+                raise ValueError(f"set_state({k}=...) is not valid; choose from: {', '.join(allowed)}")
+            s[k].copy_(torch.as_tensor(v, dtype=s[k].dtype).to(self.device).expand_as(s[k]))
+        if "tower_rover" in kwargs:
+            s["rover_tower"].copy_(s["tower_rover"].argsort(-1))
+        self._schedule()
+        out = self._observe()
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    def get_rng_state(self) -> torch.Tensor:
+        """State of the env's one random stream (resets, intervals), for checkpoints."""
+        return self.rng.get_state()
+
+    def set_rng_state(self, state: torch.Tensor) -> None:
+        self.rng.set_state(state)
+
+    def __repr__(self) -> str:
+        c = self.cfg
+        return (f"RoverTowerEnv(mode={c.mode}, n_pairs={c.n_pairs}, n_landmarks={c.n_landmarks}, "
+                f"num_envs={self.batch_size[0]}, steps={self.steps_per_episode}, accel_quirk={c.accel_quirk})")
