@@ -43,6 +43,10 @@ class ModelConfig:
     # graph critic also takes the agent's own one-hot action (thesis 575); an action-conditioned
     # baseline biases PPO's gradient (SPEC 7), so it is off by default
     critic_uses_action: bool = False
+    # model=mlp: LayerNorm over the actor's and critic's input (MAPPO's use_feature_normalization;
+    # asyncMAPPO, thesis Table B.1). Scale-invariant per input: it hides the distance scale of a
+    # short observation (measured for the off-policy learners, spacemarl/training/offpolicy.py).
+    feature_normalization: bool = False
 
 
 @dataclass
@@ -125,6 +129,8 @@ def validate(cfg: RunConfig) -> RunConfig:
             if getattr(cfg.model, key) != default:
                 raise ConfigError(f"model.{key}={getattr(cfg.model, key)!r} is a setting of model=graph; "
                                   f"model={cfg.model.name} needs model.{key}={default!r}")
+    if cfg.model.feature_normalization and cfg.model.name != "mlp":
+        raise ConfigError(f"model.feature_normalization=true is a setting of model=mlp, not model={cfg.model.name}")
     if cfg.model.graph_encoder == "mean" and cfg.model.graph_backend != "dense":
         raise ConfigError(f"model.graph_encoder=mean has no graph_backend; got model.graph_backend="
                           f"{cfg.model.graph_backend!r}, valid: dense (the default)")

@@ -66,8 +66,8 @@ class MAPPOConfig(AlgorithmConfig):
     # decision times, GAE per decision, masked losses, GRU steps at decisions; AsyncCoMARL, SPEC 7).
     # false: every agent acts and is live at every step (SPEC 7's synchronous SpaceMARL in the async
     # env; the env still ignores inactive agents' actions). The same thing on an env without masks.
-    # None: the algorithm's own: spacemarl and rmappo false (the synchronous learners), mappo and
-    # asynccomarl true.
+    # None: the algorithm's own: spacemarl and rmappo false (the synchronous learners), mappo,
+    # asynccomarl and asyncmappo true.
     decision_masks: Optional[bool] = None
 
 
@@ -91,6 +91,7 @@ def _groups(env) -> list[str]:
 @register_algorithm("spacemarl", MAPPOConfig)
 @register_algorithm("rmappo", MAPPOConfig)
 @register_algorithm("asynccomarl", MAPPOConfig)
+@register_algorithm("asyncmappo", MAPPOConfig)
 class MAPPO(Algorithm):
     """One actor, critic and value normaliser per agent group; one Adam over all of them."""
 
@@ -139,6 +140,9 @@ class MAPPO(Algorithm):
         if model == "graph" and info != "graph":
             raise ConfigError(f"model=graph needs info_mode=graph, got info_mode={info}; "
                               "valid with model=mlp: local, global")
+        if a.name == "asyncmappo" and model != "mlp":
+            raise ConfigError(f"algorithm=asyncmappo needs model=mlp, got model={model}; "
+                              "use algorithm=asynccomarl for model=graph")
         if a.name == "rmappo" and model == "mlp" and info == "graph":
             raise ConfigError("algorithm=rmappo model=mlp needs info_mode=local or info_mode=global, got graph")
         steps = a.episodes_per_iteration * cfg.env.steps_per_episode

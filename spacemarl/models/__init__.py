@@ -36,7 +36,7 @@ MODEL_NAMES = ("graph", "mlp")
 _DEFAULTS = {"name": "graph", "hidden": 64, "recurrent": True, "type_embed_dim": 3, "graph_hidden": 16,
              "graph_heads": 3, "graph_layers": 2, "graph_backend": "dense", "critic_global_state": False,
              "graph_encoder": "transformer", "actor_sharing": "shared", "critic_own_observation": False,
-             "critic_uses_action": False}
+             "critic_uses_action": False, "feature_normalization": False}
 
 
 def _field(cfg: Any, key: str) -> Any:
@@ -79,7 +79,9 @@ def build_actor_critic(model_cfg: Any, obs_dim: int, n_actions: int = 5,
     if name == "mlp":
         if n_agents is None:
             raise ValueError("build_actor_critic(model.name='mlp') needs n_agents for the centralised critic")
-        return MLPActor(obs_dim, n_actions, hidden, recurrent, per_agent), MLPCritic(obs_dim, n_agents, hidden, recurrent)
+        norm = _field(model_cfg, "feature_normalization")
+        return (MLPActor(obs_dim, n_actions, hidden, recurrent, per_agent, norm),
+                MLPCritic(obs_dim, n_agents, hidden, recurrent, norm))
     raise ValueError(f"model.name={name!r}; valid: {', '.join(MODEL_NAMES)}")
 
 

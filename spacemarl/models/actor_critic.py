@@ -374,11 +374,12 @@ class MLPActor(AgentNet):
     one network per agent."""
 
     def __init__(self, obs_dim: int, n_actions: int = 5, hidden: int = 64, recurrent: bool = True,
-                 per_agent: int | None = None):
+                 per_agent: int | None = None, feature_norm: bool = False):
         super().__init__(obs_dim, n_actions, hidden, recurrent, head_gain=0.01, per_agent=per_agent)
+        self.norm = nn.LayerNorm(obs_dim) if feature_norm else nn.Identity()
 
     def features(self, agents: AgentsLike) -> Tensor:
-        return agents["observation"]
+        return self.norm(agents["observation"])
 
 
 class MLPCritic(AgentNet):
@@ -386,16 +387,18 @@ class MLPCritic(AgentNet):
 
     agent_invariant = True
 
-    def __init__(self, obs_dim: int, n_agents: int, hidden: int = 64, recurrent: bool = True):
+    def __init__(self, obs_dim: int, n_agents: int, hidden: int = 64, recurrent: bool = True,
+                 feature_norm: bool = False):
         super().__init__(obs_dim * n_agents, 1, hidden, recurrent, head_gain=1.0)
         self.n_agents = n_agents
+        self.norm = nn.LayerNorm(obs_dim * n_agents) if feature_norm else nn.Identity()
 
     def features(self, agents: AgentsLike) -> Tensor:
         obs = agents["observation"]
         if obs.shape[-2] != self.n_agents:
             raise ValueError(f"MLPCritic was built for n_agents={self.n_agents}, got {obs.shape[-2]} agents")
         obs = _zero_dead(obs, agent_masks(agents))
-        return obs.flatten(-2).unsqueeze(-2).expand(*obs.shape[:-1], -1)
+        return self.norm(obs.flatten(-2)).unsqueeze(-2).expand(*obs.shape[:-1], -1)
 
 
 def set_fast_paths(module: nn.Module, enabled: bool) -> None:

@@ -203,6 +203,12 @@ class OffPolicyAlgorithm(Algorithm):
         if cfg.model.name != "mlp":
             raise ConfigError(f"algorithm={a.name} builds its own networks from model=mlp's settings, got "
                               f"model={cfg.model.name}; use model=mlp")
+        if cfg.model.feature_normalization:
+            raise ConfigError(f"model.feature_normalization is not read by algorithm={a.name}; its input LayerNorm "
+                              "is algorithm.feature_normalization")
+        if cfg.model.actor_sharing != "shared":
+            raise ConfigError(f"model.actor_sharing={cfg.model.actor_sharing!r} is not read by algorithm={a.name} "
+                              "(one network per agent group); valid: shared")
 
     def adam(self, params) -> torch.optim.Adam:
         return torch.optim.Adam(list(params), lr=self.a.lr, eps=self.a.adam_eps, weight_decay=self.a.weight_decay)

@@ -156,17 +156,46 @@ def test_individual_actors_need_the_training_team_size(tmp_path):
         validate(replace(cfg, eval_n_agents=[5]))
 
 
-def test_tiny_async_problem_is_learned(tmp_path):
+ASYNC_MAPPO_MODEL = ModelConfig(name="mlp", feature_normalization=True)  # conf/method/asyncmappo.yaml
+
+
+@pytest.mark.parametrize("method, model, info", [("asynccomarl", ASYNC_MODEL, "graph"),
+                                                 ("asyncmappo", ASYNC_MAPPO_MODEL, "global")])
+def test_tiny_async_problem_is_learned(tmp_path, method, model, info):
     """One agent acting every 1-3 steps (ground dynamics, no obstacles, 150 m goal radius, 25 steps):
     learning from its own decisions gets there; random stays below 0.3."""
     from spacemarl.algorithms.random import RandomConfig
     env = AsyncEnvConfig(dynamics="ground", n_agents=1, n_obstacles=0, goal_radius_km=0.15, episode_length=25,
-                         mu_max=3)
+                         mu_max=3, info_mode=info)
     b = replace(BUDGETS["smoke"], num_envs=32, total_frames=32 * 50 * 25, eval_every=1000, checkpoint_every=1000,
                 eval_episodes=100)
-    cfg = validate(RunConfig(env=env, algorithm=MAPPOConfig(name="asynccomarl", ppo_epochs=4), model=ASYNC_MODEL,
+    cfg = validate(RunConfig(env=env, algorithm=MAPPOConfig(name=method, ppo_epochs=4), model=model,
                              budget=b, run_dir=str(tmp_path), logger=LoggerConfig(backends=["csv"], progress_bar=False)))
     ev = train(cfg)["final_eval"]
     rnd = train(replace(cfg, algorithm=RandomConfig(), run_dir=str(tmp_path / "r")))
     assert rnd["final_eval"]["success_rate"] < 0.3
     assert ev["success_rate"] >= 0.8, ev
+
+
+def test_feature_normalization_is_layernorm_of_the_mlp_inputs():
+    """LayerNorm is invariant to scaling an agent's whole input: with it the actor's output does not change
+    when the observation is scaled, without it it does."""
+    torch.manual_seed(0)
+    obs = torch.randn(4, 3, 8)
+    h0, init = torch.zeros(4, 3, 64), torch.zeros(4, dtype=torch.bool)
+    for norm in (True, False):
+        actor, critic = build_actor_critic(ModelConfig(name="mlp", feature_normalization=norm), obs_dim=8, n_agents=3)
+        a, _ = actor.step({"observation": obs}, h0, init)
+        b, _ = actor.step({"observation": 3.0 * obs}, h0, init)
+        v, _ = critic.step({"observation": obs}, h0, init)
+        w, _ = critic.step({"observation": 3.0 * obs}, h0, init)
+        assert torch.allclose(a, b, atol=1e-5) == norm and torch.allclose(v, w, atol=1e-5) == norm
+
+
+@pytest.mark.parametrize("method, model, match", [
+    ("asyncmappo", ModelConfig(name="graph"), "asyncmappo needs model=mlp"),
+    ("asynccomarl", ModelConfig(name="graph", feature_normalization=True), "feature_normalization"),
+])
+def test_bad_async_method_settings(tmp_path, method, model, match):
+    with pytest.raises(ConfigError, match=match):
+        run_cfg(tmp_path, method, model)
