@@ -257,7 +257,7 @@ class RoverTowerEnv(EnvBase):
         sent = self._eye[a_tower.gather(1, rt)]  # its tower's message, one-hot [B, n, 5]
         s["message"].copy_(torch.where(got.unsqueeze(-1), sent, s["message"]))
         s["comm"].add_(passed.sum(-1).to(self.dtype))
-        t_acted = s["t"].unsqueeze(-1)
+        t_acted = s["t"].unsqueeze(-1).clone()  # the step the agents acted at
         s["t"].add_(1)
         # rewards per pair, after the step (MAAC calc_rewards)
         d2 = self._pair_dist2()
