@@ -40,6 +40,9 @@ BETWEEN_DECISIONS = ("drop", "accumulate")
 INFO_MODES = ("local",)
 N_MESSAGES = 5  # MAAC scenario: world.dim_c = 5
 N_ACTIONS = 5  # MPE discrete movement: no-op, +x, -x, +y, -y
+# SPEC 7 silent: which of SPEC 6's names: success, T and f_comm (Table 4.3), success_end and the reward
+# beside them; collisions, delta-v, distance, burns and connectivity are left out (no collisions in this
+# task, thesis 703; no fuel, no graph)
 METRIC_NAMES = ("success_rate", "success_end_rate", "episode_fraction", "reward", "reward_per_agent",
                 "comm_frequency")
 SUCCESS, SUCCESS_END, EPISODE_FRACTION, REWARD, REWARD_PER_AGENT, COMM = range(len(METRIC_NAMES))
@@ -53,20 +56,24 @@ class RoverTowerConfig:
     n_landmarks: int = 6
     mode: str = "sync"  # sync: every agent acts every step; async: SPEC 7 intervals
     episode_length: int = 0  # 0: SPEC 7's, 25 (sync) or 125 (async)
-    # MPE physics (MAAC scenario: accel 1.5, max_speed 1.0, initial_mass 1.0; MPE core: dt 0.1, damping 0.25)
+    # MPE physics (MAAC envs/mpe_scenarios/multi_speaker_listener.py: accel 1.5, max_speed 1.0, initial_mass 1.0; MPE core: dt 0.1, damping 0.25)
     dt: float = 0.1
     damping: float = 0.25
     max_speed: float = 1.0
     accel: float = 1.5
-    accel_quirk: bool = False  # MAAC's fork applies accel twice (effective accel^2 = 2.25)
+    # MAAC's fork applies accel twice (effective accel^2 = 2.25). SPEC 7 silent: on the default: chosen
+    # off (SPEC 7's accel 1.5); note that 25 steps at accel 1.5 bound S% near 0.35 (tests/envs/test_rover_tower.py)
+    accel_quirk: bool = False
     goal_threshold_sq: float = 0.1725  # MAAC: dist^2 < (0.075 + 0.04) * 1.5
     goal_bonus: float = 10.0
-    # SPEC 7 silent on the arena: MAAC's scenario, U[-1, 1]^2 for rovers, towers and landmarks
+    # SPEC 7 silent: the rovers' and towers' start: MAAC's reset_world, U[-1, 1]^2 at rest, as the landmarks
+    # (the towers' positions enter no observation; kept for rendering and the tests)
     arena: float = 1.0
     # async mode (SPEC 7, as env=async_satellite)
     mu_max: int = 5
     mu_resample: str = "episode"
-    max_active: int = 0  # at most this many agents (rovers and towers together) act at a step; 0: no limit
+    # SPEC 7 silent: max_active counts rovers and towers together (one schedule over the 2 n agents)
+    max_active: int = 0  # at most this many agents act at a step; 0: no limit
     between_decisions: str = "drop"  # an agent's rewards between its decisions: drop or accumulate
     # the observations are fixed by SPEC 7 (each agent's own); ``info_mode=local`` is accepted so the
     # platform's info_mode group composes with this env
@@ -250,16 +257,19 @@ class RoverTowerEnv(EnvBase):
         s["rover_vel"].copy_(vel)
         s["rover_pos"].add_(vel * cfg.dt)
         # messages: tower i's message reaches rover tower_rover[i] when both act at t (always in sync
-        # mode); the rover keeps its last received message otherwise
+        # mode). SPEC 7 silent: what the rover sees when nothing passes: chosen its last received message
+        # (MAAC's "state.c" holds the last message; no decay, no blanking)
         passed = act_tower & act_rover.gather(1, s["tower_rover"])  # per pair (tower index) [B, n]
         rt = s["rover_tower"]
         got = passed.gather(1, rt)  # per rover
         sent = self._eye[a_tower.gather(1, rt)]  # its tower's message, one-hot [B, n, 5]
         s["message"].copy_(torch.where(got.unsqueeze(-1), sent, s["message"]))
+        # SPEC 7 silent: which steps f_comm counts: the T decision steps t = 0..T-1 (as env=async_satellite)
         s["comm"].add_(passed.sum(-1).to(self.dtype))
         t_acted = s["t"].unsqueeze(-1).clone()  # the step the agents acted at
         s["t"].add_(1)
-        # rewards per pair, after the step (MAAC calc_rewards)
+        # rewards per pair, after the step (MAAC calc_rewards). SPEC 7 silent: when a rover has "reached":
+        # within the threshold after a step (t = 1..T; the start is not counted), first arrival step t
         d2 = self._pair_dist2()
         within = d2 < cfg.goal_threshold_sq
         r_pair = -d2 + cfg.goal_bonus * within.to(self.dtype)
@@ -270,7 +280,9 @@ class RoverTowerEnv(EnvBase):
         r_rover, r_tower = r_pair.gather(1, rt), r_pair
         if cfg.mode == "async":
             # SPEC 7: an agent stores its pair's reward at its own decision steps (dropped between
-            # them unless between_decisions=accumulate: then every step, carried by the learner)
+            # them unless between_decisions=accumulate: then every step, carried by the learner).
+            # SPEC 7 silent: no agent finishes in Rover-Tower (``valid`` stays true: the +10 is earned
+            # "while" at the goal, so a rover keeps acting there); S(t) is the pair, never the team
             if cfg.between_decisions == "drop":
                 r_rover = torch.where(act_rover, r_rover, 0.0)
                 r_tower = torch.where(act_tower, r_tower, 0.0)
@@ -317,8 +329,9 @@ class RoverTowerEnv(EnvBase):
     def _observe(self) -> dict:
         s, b, n = self._s, self.batch_size[0], self.n_pairs
         rover_obs = torch.cat([self._eye_n[s["rover_tower"]], s["message"], s["rover_pos"], s["rover_vel"]], -1)
-        # MAAC speaker observation: listener index one-hot, listener position, goal landmark position
-        # (SPEC 7 silent on absolute vs relative positions: MAAC's absolute ones)
+        # MAAC speaker observation (envs/mpe_scenarios/multi_speaker_listener.py): listener index one-hot,
+        # listener position, goal landmark position. SPEC 7 silent: absolute or relative positions:
+        # chosen MAAC's absolute ones (the rover's too)
         tower_obs = torch.cat([self._eye_n[s["tower_rover"]], self._pair_rover_pos(), self._pair_goal()], -1)
         active, valid = s["active"], s["valid"]
         out = {}

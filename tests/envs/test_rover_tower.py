@@ -1,6 +1,4 @@
 """Rover-Tower (SPEC 7, the MAAC multi_speaker_listener scenario): hand-built scenes, one rule each."""
-import math
-
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
