@@ -56,7 +56,8 @@ class RoverTowerConfig:
     n_landmarks: int = 6
     mode: str = "sync"  # sync: every agent acts every step; async: SPEC 7 intervals
     episode_length: int = 0  # 0: SPEC 7's, 25 (sync) or 125 (async)
-    # MPE physics (MAAC envs/mpe_scenarios/multi_speaker_listener.py: accel 1.5, max_speed 1.0, initial_mass 1.0; MPE core: dt 0.1, damping 0.25)
+    # MPE physics (MAAC envs/mpe_scenarios/multi_speaker_listener.py: accel 1.5, max_speed 1.0,
+    # initial_mass 1.0; MPE core.World: dt 0.1, damping 0.25)
     dt: float = 0.1
     damping: float = 0.25
     max_speed: float = 1.0
