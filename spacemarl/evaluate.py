@@ -12,7 +12,7 @@ table 3.2); an MLP policy on global observations only fits its training size (cl
 from __future__ import annotations
 
 import sys
-from dataclasses import fields, replace
+from dataclasses import replace
 
 import torch
 
@@ -49,11 +49,8 @@ def parse_args(argv: list[str]) -> dict:
 def checkpoint_env(path: str, changes: dict | None = None):
     """The env config a checkpoint was trained in (its own family), with ``changes`` applied, validated."""
     ck = load_checkpoint(path)
-    saved = ck["config"]["env"]
-    from spacemarl.envs import AsyncEnvConfig
-    config_cls = AsyncEnvConfig if "mu_max" in saved else EnvConfig  # the env family it was trained in
-    names = {f.name for f in fields(config_cls)}
-    env_cfg = config_cls(**{k: v for k, v in saved.items() if k in names})
+    from spacemarl.envs.registry import config_from_dict
+    env_cfg = config_from_dict(ck["config"]["env"])  # the env family it was trained in
     return replace(env_cfg, **(changes or {})).validate()
 
 

@@ -33,3 +33,15 @@ def build_env(cfg: Any, num_envs: int, seed: int | None = 0, device: str | torch
             return env_cls(cfg.validate(), num_envs=num_envs, seed=seed, dtype=dtype, device=device)
     raise ConfigError(f"env config of type {type(cfg).__name__} belongs to no env family; registered: "
                       + ", ".join(f"{n} ({c.__name__})" for n, (c, _) in _FAMILIES.items()))
+
+
+def config_from_dict(saved: dict) -> Any:
+    """The env config a saved ``asdict`` came from: the family whose config has exactly these fields, else
+    (a config saved before fields were added) the smallest family config that has every saved field."""
+    from dataclasses import fields
+    names = {name: {f.name for f in fields(c)} for name, (c, _) in _FAMILIES.items()}
+    fits = sorted((len(ns - set(saved)), name) for name, ns in names.items() if ns >= set(saved))
+    if fits:
+        return _FAMILIES[fits[0][1]][0](**saved)
+    raise ConfigError(f"a saved env config with fields {sorted(saved)} matches no env family; registered: "
+                      + ", ".join(_FAMILIES))

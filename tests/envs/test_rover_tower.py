@@ -316,3 +316,16 @@ def test_oracle_solves_the_task():
     assert quirk > 0.7
     rand = run_oracle(make(num_envs=500, seed=11), random_rovers=True)[:, EM["success_rate"]].mean()
     assert rand < 0.1 < s25
+
+
+def test_a_saved_env_config_comes_back_as_its_own_family():
+    """Checkpoints store asdict(env config); evaluation rebuilds the family it was trained in."""
+    from dataclasses import asdict
+
+    from spacemarl.envs import AsyncEnvConfig, EnvConfig
+    from spacemarl.envs.registry import config_from_dict
+    for cfg in (EnvConfig(n_agents=4), AsyncEnvConfig(mu_max=3), RoverTowerConfig(mode="async")):
+        back = config_from_dict(asdict(cfg))
+        assert type(back) is type(cfg) and back == cfg
+    old = {k: v for k, v in asdict(EnvConfig()).items() if k != "fuel_per_burn"}  # saved before a field existed
+    assert type(config_from_dict(old)) is EnvConfig

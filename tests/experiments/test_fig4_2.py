@@ -7,8 +7,8 @@ import os
 import pytest
 import torch
 
-# smoke budget, made smaller still: 20-step episodes, 4 worlds, 2 iterations of 1 PPO epoch
-FAST = ["budget=smoke", "budget.num_envs=4", "budget.total_frames=320", "budget.eval_episodes=1", "env.episode_length=20",
+# smoke budget, made smaller still: 25-step episodes, 4 worlds, 3 iterations of 1 PPO epoch
+FAST = ["budget=smoke", "budget.num_envs=4", "budget.total_frames=320", "budget.eval_episodes=1", "env.episode_length=25",
         "algorithm.ppo_epochs=1", "threads=1"]
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -63,7 +63,7 @@ def test_recorded_decisions_and_weights(run_dir):
     policy, _ = load_policy(str(run_dir), env_cfg)
     env = build_env(env_cfg, num_envs=1, seed=3)
     rec = record_episode(policy, env, agent=0)
-    assert len(rec["steps"]) == 20
+    assert len(rec["steps"]) == 25
     dec = [s["t"] for s in rec["steps"] if s["decides"]]
     times = decision_times(rec)
     assert times[0] == dec[0] == 0 and times[-1] == dec[-1] and times[len(times) // 2] in dec

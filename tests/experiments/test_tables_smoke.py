@@ -212,8 +212,8 @@ def test_wandb_sweep_files_compose(sweep_file):
         validate(obj)
 
 
-# Chapter 4 (env=async_satellite): 20-step episodes instead of 125, to keep the smoke runs short.
-CH4_FAST = (*FAST, "env.episode_length=20")
+# Chapter 4 (env=async_satellite): 25-step episodes instead of 125, to keep the smoke runs short.
+CH4_FAST = (*FAST, "env.episode_length=25")
 
 
 def test_table4_1_and_4_5_async_experiments(tmp_path):
