@@ -68,8 +68,7 @@ def time_async_env(b: int, n: int, steps: int, backend: str, **settings) -> floa
 def async_rows(backend: str, quick: bool) -> None:
     """Issue 12: the async env keeps >= 50 % of the synchronous env's rate at B=4096, N=3 (same run)."""
     steps = 100 if quick else 400
-    print("
-async env (SPEC 7) beside the synchronous env, B=4096, N=3, M=3, alternating, best of 3")
+    print("\nasync env (SPEC 7) beside the synchronous env, B=4096, N=3, M=3, alternating, best of 3")
     print(f"{'threads':>7} {'variant':<34} {'env-steps/s':>12} {'vs sync':>8}")
     variants = (("sync", None), ("async (defaults)", {}),
                 ("async max_active=2, accumulate", {"max_active": 2, "between_decisions": "accumulate"}))

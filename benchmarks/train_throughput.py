@@ -49,6 +49,15 @@ ASYNC = {"asynccomarl": ("asynccomarl", {"actor_sharing": "individual", "critic_
          "spacemarl_async": ("spacemarl", {})}
 
 
+def algorithm_preset(name: str) -> dict:
+    """The settings conf/algorithm/<name>.yaml gives its algorithm (e.g. asynccomarl's episodes per iteration)."""
+    from omegaconf import OmegaConf
+
+    from spacemarl.run import CONF_DIR
+    node = OmegaConf.to_container(OmegaConf.load(os.path.join(CONF_DIR, "algorithm", f"{name}.yaml")))
+    return {k: v for k, v in node.items() if k not in ("defaults", "name")}
+
+
 def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, seed: int = 0,
                collector: str = "direct", workers: int = 1) -> Experiment:
     """The benchmark's training setup (SPEC 5 hyperparameters, budget defaults) on one path."""
@@ -56,7 +65,8 @@ def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: 
     if algorithm in ASYNC:
         from spacemarl.envs import AsyncEnvConfig
         name, extra = ASYNC[algorithm]
-        algo, model = MAPPOConfig(name=name, ppo_epochs=epochs, fast_update=fast), ModelConfig(name="graph", **extra)
+        algo = MAPPOConfig(name=name, ppo_epochs=epochs, fast_update=fast, **algorithm_preset(name))
+        model = ModelConfig(name="graph", **extra)
         env, info = AsyncEnvConfig(n_agents=n_agents), "graph"
     elif algorithm in OFF_POLICY:
         from spacemarl.algorithms import algorithm_entry
@@ -186,7 +196,7 @@ def main() -> None:
     paths = ["old", "new"] if args.path == "both" else [args.path]
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()} (OMP_WAIT_POLICY="
           f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}), worlds {args.num_envs}, PPO epochs {args.epochs}, rollout "
-          f"2 episodes/iteration, {args.iterations} timed iterations per path (alternating)")
+          f"2 episodes/iteration (asynccomarl: 1 of 125 steps), {args.iterations} timed iterations per path (alternating)")
     head = f"{'algorithm':<15}{'N':>3}{'path':>6}{'end-to-end steps/s':>20}{'collect steps/s':>17}{'update steps/s':>16}"
     print(head + ("    speed-up" if len(paths) == 2 else "") + ("   peak RSS MB" if args.rss else ""), flush=True)
     for algorithm in args.algorithms:
