@@ -235,9 +235,9 @@ def test_table4_1_and_4_5_async_experiments(tmp_path):
 
 def test_table4_2_and_4_4_cells(tmp_path):
     sweep = tmp_path / "t42"
-    run_table("table4_2", sweep, "env.n_agents=3", fast=CH4_FAST)
+    run_table("table4_2", sweep, "env.n_agents=3", "method=asyncmappo", fast=CH4_FAST)  # asynccomarl: table4_1
     ran = {r["row"]: r["status"] for r in report_rows(sweep) if r["column"] == "S%"}
-    assert ran["N = 3 | AsyncCoMARL"] == ran["N = 3 | asyncMAPPO"] == "ok" and ran["N = 10 | AsyncCoMARL"] == "not run"
+    assert ran["N = 3 | asyncMAPPO"] == "ok" and ran["N = 3 | AsyncCoMARL"] == ran["N = 10 | asyncMAPPO"] == "not run"
     sweep = tmp_path / "t44"
     run_table("table4_4", sweep, "env.max_active=2", "env.n_agents=4", fast=CH4_FAST)
     rows = {(r["row"], r["column"]): r["status"] for r in report_rows(sweep)}
