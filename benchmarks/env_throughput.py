@@ -31,6 +31,11 @@ def floor_check(b: int, n: int, rate: float) -> str:
 def time_env(b: int, n: int, steps: int, backend: str, info_mode: str = "graph") -> float:
     env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=b, info_mode=info_mode, seed=0,
                    backend=backend)
+    return steps_per_second(env, b, n, steps)
+
+
+def steps_per_second(env, b: int, n: int, steps: int) -> float:
+    """env-steps/s of ``env`` through step_and_maybe_reset under random actions, after 20 warm-up steps."""
     gen = torch.Generator().manual_seed(0)
     actions = torch.randint(0, 5, (16, b, n), generator=gen)
     td = env.reset()
@@ -51,18 +56,7 @@ def time_async_env(b: int, n: int, steps: int, backend: str, **settings) -> floa
     from spacemarl.envs.registry import build_env
     env = build_env(AsyncEnvConfig(n_agents=n, n_obstacles=3, info_mode="graph", backend=backend, **settings),
                     num_envs=b, seed=0)
-    gen = torch.Generator().manual_seed(0)
-    actions = torch.randint(0, 5, (16, b, n), generator=gen)
-    td = env.reset()
-    with torch.no_grad():
-        for k in range(20):
-            td.set(("agents", "action"), actions[k % 16])
-            _, td = env.step_and_maybe_reset(td)
-        t0 = time.perf_counter()
-        for k in range(steps):
-            td.set(("agents", "action"), actions[k % 16])
-            _, td = env.step_and_maybe_reset(td)
-        return b * steps / (time.perf_counter() - t0)
+    return steps_per_second(env, b, n, steps)
 
 
 def async_rows(backend: str, quick: bool) -> None:

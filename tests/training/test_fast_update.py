@@ -48,7 +48,7 @@ def _first_update(ex: Experiment, data: TensorDict) -> tuple[dict, list[torch.Te
     return losses, grads, stats
 
 
-def _compare(tmp_path, env, model: str, edit=None, chunk: int = 10) -> None:
+def assert_fast_update_equals_reference(tmp_path, env, model: str, edit=None, chunk: int = 10) -> None:
     old, new = _experiment(tmp_path, False, env, model, chunk), _experiment(tmp_path, True, env, model, chunk)
     for p, q in zip(old.algorithm.actors.parameters(), new.algorithm.actors.parameters()):
         assert torch.equal(p, q)  # the same seed builds the same networks
@@ -79,17 +79,17 @@ def _inactive(data: TensorDict) -> TensorDict:
 
 @pytest.mark.parametrize("model,info_mode", [("graph", "graph"), ("mlp", "global"), ("mlp", "local")])
 def test_fast_update_equals_reference_update(tmp_path, model, info_mode):
-    _compare(tmp_path, EnvConfig(info_mode=info_mode, n_agents=3, n_obstacles=2), model)
+    assert_fast_update_equals_reference(tmp_path, EnvConfig(info_mode=info_mode, n_agents=3, n_obstacles=2), model)
 
 
 def test_fast_update_equals_reference_with_inactive_steps(tmp_path):
-    _compare(tmp_path, EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph", edit=_inactive)
+    assert_fast_update_equals_reference(tmp_path, EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph", edit=_inactive)
 
 
 def test_fast_update_equals_reference_with_an_invalid_agent(tmp_path):
-    _compare(tmp_path, EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph",
+    assert_fast_update_equals_reference(tmp_path, EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph",
              edit=lambda d: _insert_agent(d, torch.Generator().manual_seed(3)))
 
 
 def test_fast_update_equals_reference_for_two_groups(tmp_path):
-    _compare(tmp_path, ToyGroupsConfig(), "mlp", chunk=5)
+    assert_fast_update_equals_reference(tmp_path, ToyGroupsConfig(), "mlp", chunk=5)
