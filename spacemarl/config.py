@@ -225,6 +225,10 @@ def register_resolvers() -> None:
     OmegaConf.register_new_resolver("spacemarl_fig3_3_methods", _fig3_3_methods, replace=True)
 
 
+# env options (``env=...``) whose family has no ``task`` field: the CLI drops the default task for them
+TASKLESS_ENVS = ("rover_tower",)
+
+
 def register_configs() -> None:
     """Register the schema and every group option in Hydra's ConfigStore."""
     cs = ConfigStore.instance()

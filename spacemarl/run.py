@@ -87,8 +87,23 @@ def _in_multirun() -> bool:
 
 
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def _hydra_main(cfg: DictConfig) -> None:
     run(cfg)
+
+
+def without_task_for_taskless_env(argv: list[str]) -> list[str]:
+    """``argv`` plus ``~task`` when it picks an env family without tasks (``env=rover_tower``) and says
+    nothing about the task: the default ``task: rendezvous`` belongs to the satellite families only."""
+    from spacemarl.config import TASKLESS_ENVS
+    picks = {a.split("=", 1)[1] for a in argv if a.startswith(("env=", "override env="))}
+    mentions_task = any(a.lstrip("+~").startswith("task") for a in argv)
+    return [*argv, "~task"] if picks & set(TASKLESS_ENVS) and not mentions_task else argv
+
+
+def main() -> None:
+    """``python -m spacemarl.run [overrides]``: Hydra's entry point."""
+    sys.argv = [sys.argv[0], *without_task_for_taskless_env(sys.argv[1:])]
+    _hydra_main()
 
 
 if __name__ == "__main__":

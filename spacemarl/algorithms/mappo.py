@@ -87,6 +87,12 @@ def _groups(env) -> list[str]:
     return list(getattr(env, "group_map", {"agents": None}))
 
 
+def node_feature_width(env: Any, group: str) -> int:
+    """Width of ``group``'s graph node features in ``env`` (6, the satellite env's, without a graph)."""
+    spec = env.observation_spec[group]
+    return spec["node_features"].shape[-1] if "node_features" in spec.keys() else 6
+
+
 @register_algorithm("mappo", MAPPOConfig)
 @register_algorithm("spacemarl", MAPPOConfig)
 @register_algorithm("rmappo", MAPPOConfig)
@@ -109,7 +115,8 @@ class MAPPO(Algorithm):
             obs_dim = env.observation_spec[g, "observation"].shape[-1]
             n = env.observation_spec[g, "observation"].shape[-2]
             self.obs_dims[g] = obs_dim
-            actor, critic = build_actor_critic(cfg.model, obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n)
+            actor, critic = build_actor_critic(cfg.model, obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n,
+                                               node_features=node_feature_width(env, g))
             set_fast_paths(actor, a.fast_update)
             set_fast_paths(critic, a.fast_update)
             actor.uses_masks = critic.uses_masks = self.decision_masks
@@ -297,7 +304,8 @@ class MAPPO(Algorithm):
                                   f"{state['obs_dim'][g]}, this env gives {obs_dim}; global observations fix the "
                                   "number of entities")
             n = env.observation_spec[g, "observation"].shape[-2]
-            actor, _ = build_actor_critic(state["model"], obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n)
+            actor, _ = build_actor_critic(state["model"], obs_dim=obs_dim, n_actions=n_actions_of(env, g), n_agents=n,
+                                          node_features=node_feature_width(env, g))
             actor.uses_masks = state.get("decision_masks", True)
             load_weights(actor, state["actor"][g], f"actor[{g}]", "checkpoint")
             actors[g] = actor.to(env.device).eval()

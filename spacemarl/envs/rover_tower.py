@@ -13,6 +13,12 @@ Each episode pairs towers and rovers at random and gives each pair an independen
 |rover - goal|^2 < 0.1725 (= 1.5 (0.075 + 0.04), the rover and landmark sizes). MPE physics:
 v <- v (1 - damping) + a dt, |v| clipped to max_speed, p <- p + v dt.
 
+``groups: single`` puts the 2n agents (rovers first) in one group ``agents`` whose observations share
+one block layout [is_rover, is_tower, rover observation, tower observation] (the other class's block
+zero), so one network serves both classes; ``info_mode: graph`` (single only) adds each agent's graph
+over the 2n agents with one edge, from its partner, when both act (the keys of the satellite env's
+graph mode: ``node_features`` = every agent's observation, ``node_type``, ``edge_mask``, ``edge_dist``).
+
 ``mode: async``: every agent (rovers and towers alike) acts on SPEC 7's schedule
 (:mod:`spacemarl.envs.schedule`); an inactive rover applies no force (coasts), a message passes
 only when both members of its pair act at t; f_comm counts the pair channels that pass.
@@ -28,7 +34,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from spacemarl.envs import schedule
@@ -37,7 +43,8 @@ from spacemarl.errors import ConfigError, check_choice, check_range
 MODES = ("sync", "async")
 MU_RESAMPLE = ("episode", "action")
 BETWEEN_DECISIONS = ("drop", "accumulate")
-INFO_MODES = ("local",)
+GROUPINGS = ("classes", "single")
+INFO_MODES = ("local", "graph")
 N_MESSAGES = 5  # MAAC scenario: world.dim_c = 5
 N_ACTIONS = 5  # MPE discrete movement: no-op, +x, -x, +y, -y
 # SPEC 7 silent: which of SPEC 6's names: success, T and f_comm (Table 4.3), success_end and the reward
@@ -76,8 +83,15 @@ class RoverTowerConfig:
     # SPEC 7 silent: max_active counts rovers and towers together (one schedule over the 2 n agents)
     max_active: int = 0  # at most this many agents act at a step; 0: no limit
     between_decisions: str = "drop"  # an agent's rewards between its decisions: drop or accumulate
-    # the observations are fixed by SPEC 7 (each agent's own); ``info_mode=local`` is accepted so the
-    # platform's info_mode group composes with this env
+    # classes: groups ``rovers`` and ``towers`` (their own specs, per-class networks as MAAC's); single:
+    # one group ``agents`` of the 2n agents (rovers first), each observation in one block layout
+    # [is_rover, is_tower, rover block, tower block] (the other class's block zero): one network for both
+    # classes, as AsyncCoMARL on Rover-Tower (thesis 714)
+    groups: str = "classes"
+    # local: each agent's own SPEC 7 observation. graph (needs groups=single): also each agent's graph
+    # over the 2n agents, one edge from its partner when both act at t (the pair channel f_comm counts).
+    # SPEC 7 silent: what a node carries: the sender's own observation (its block layout), as InforMARL's
+    # agent nodes carry the agent's own state; node type "agent", edge distance 0 (no geometry here)
     info_mode: str = "local"
 
     @property
@@ -92,6 +106,8 @@ class RoverTowerConfig:
         s = f"rover_tower/{self.mode}, pairs={self.n_pairs}, T={self.steps_per_episode}"
         if self.mode == "async":
             s += f", mu<={self.mu_max}" + (f", k={self.max_active}" if self.max_active else "")
+        s += ", one group" if self.groups == "single" else ""
+        s += ", graph" if self.info_mode == "graph" else ""
         return s + (", accel_quirk" if self.accel_quirk else "")
 
     def validate(self) -> "RoverTowerConfig":
@@ -108,7 +124,11 @@ class RoverTowerConfig:
         check_choice(p + "mu_resample", self.mu_resample, MU_RESAMPLE)
         check_range(p + "max_active", self.max_active, 0)
         check_choice(p + "between_decisions", self.between_decisions, BETWEEN_DECISIONS)
+        check_choice(p + "groups", self.groups, GROUPINGS)
         check_choice(p + "info_mode", self.info_mode, INFO_MODES)
+        if self.info_mode == "graph" and self.groups != "single":
+            raise ConfigError(f"env.info_mode='graph' needs env.groups='single' (one node layout for rovers and "
+                              f"towers), got env.groups={self.groups!r}; valid groups: {', '.join(GROUPINGS)}")
         if self.mode == "sync":
             for key, default in (("mu_max", 5), ("mu_resample", "episode"), ("max_active", 0),
                                  ("between_decisions", "drop")):
@@ -152,14 +172,23 @@ class RoverTowerEnv(EnvBase):
         f = dict(dtype=dtype, device=dev)
         long = dict(dtype=torch.long, device=dev)
         boolean = dict(dtype=torch.bool, device=dev)
-        obs_dims = {"rovers": n + N_MESSAGES + 4, "towers": n + 4}
+        self.rover_dim, self.tower_dim = n + N_MESSAGES + 4, n + 4
+        if cfg.groups == "classes":
+            sizes = {"rovers": (n, self.rover_dim), "towers": (n, self.tower_dim)}
+        else:
+            sizes = {"agents": (2 * n, 2 + self.rover_dim + self.tower_dim)}
         obs, act, rew = {}, {}, {}
-        for g, d in obs_dims.items():
-            obs[g] = Composite(observation=Unbounded((b, n, d), **f),
-                               active=Categorical(2, shape=(b, n), **boolean),
-                               valid=Categorical(2, shape=(b, n), **boolean), shape=(b, n), device=dev)
-            act[g] = Composite(action=Categorical(N_ACTIONS, shape=(b, n), **long), shape=(b, n), device=dev)
-            rew[g] = Composite(reward=Unbounded((b, n, 1), **f), shape=(b, n), device=dev)
+        for g, (k, d) in sizes.items():
+            entries = dict(observation=Unbounded((b, k, d), **f), active=Categorical(2, shape=(b, k), **boolean),
+                           valid=Categorical(2, shape=(b, k), **boolean))
+            if cfg.info_mode == "graph":
+                entries.update(node_features=Unbounded((b, k, k, d), **f),
+                               node_type=Categorical(1, shape=(b, k, k), **long),
+                               edge_mask=Binary(n=k, shape=(b, k, k), **boolean),
+                               edge_dist=Unbounded((b, k, k), **f))
+            obs[g] = Composite(**entries, shape=(b, k), device=dev)
+            act[g] = Composite(action=Categorical(N_ACTIONS, shape=(b, k), **long), shape=(b, k), device=dev)
+            rew[g] = Composite(reward=Unbounded((b, k, 1), **f), shape=(b, k), device=dev)
         self.observation_spec = Composite(**obs, episode_metrics=Unbounded((b, len(METRIC_NAMES)), **f),
                                           shape=(b,), device=dev)
         self.action_spec = Composite(**act, shape=(b,), device=dev)
@@ -242,8 +271,12 @@ class RoverTowerEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s, cfg = self._s, self.cfg
         b, n = self.batch_size[0], self.n_pairs
-        a_rover = _action_indices(tensordict.get(("rovers", "action")), b, n, "rovers")
-        a_tower = _action_indices(tensordict.get(("towers", "action")), b, n, "towers")
+        if cfg.groups == "classes":
+            a_rover = _action_indices(tensordict.get(("rovers", "action")), b, n, "rovers")
+            a_tower = _action_indices(tensordict.get(("towers", "action")), b, n, "towers")
+        else:
+            a_all = _action_indices(tensordict.get(("agents", "action")), b, 2 * n, "agents")
+            a_rover, a_tower = a_all[:, :n], a_all[:, n:]
         active = s["active"].clone()  # the agents acting at this step t
         act_rover, act_tower = active[:, :n], active[:, n:]
         # an inactive rover applies no force (SPEC 7: a = null) and coasts
@@ -293,8 +326,11 @@ class RoverTowerEnv(EnvBase):
                 s["mu"].copy_(torch.where(active, fresh, s["mu"]))
         self._schedule()
         out = self._observe()
-        out["rovers"].set("reward", r_rover.unsqueeze(-1))
-        out["towers"].set("reward", r_tower.unsqueeze(-1))
+        if cfg.groups == "classes":
+            out["rovers"].set("reward", r_rover.unsqueeze(-1))
+            out["towers"].set("reward", r_tower.unsqueeze(-1))
+        else:
+            out["agents"].set("reward", torch.cat([r_rover, r_tower], 1).unsqueeze(-1))
         done = (s["t"] >= self.steps_per_episode).unsqueeze(-1)
         if bool(done.any()):
             metrics = torch.where(done, self._episode_metrics(within), 0.0)
@@ -335,12 +371,30 @@ class RoverTowerEnv(EnvBase):
         # chosen MAAC's absolute ones (the rover's too)
         tower_obs = torch.cat([self._eye_n[s["tower_rover"]], self._pair_rover_pos(), self._pair_goal()], -1)
         active, valid = s["active"], s["valid"]
-        out = {}
-        for g, ob, sl in (("rovers", rover_obs, slice(0, n)), ("towers", tower_obs, slice(n, 2 * n))):
-            out[g] = TensorDict._new_unsafe({"observation": ob, "active": active[:, sl].clone(),
-                                             "valid": valid[:, sl].clone()},
-                                            batch_size=torch.Size([b, n]), device=self.device)
-        return out
+        if self.cfg.groups == "classes":
+            out = {}
+            for g, ob, sl in (("rovers", rover_obs, slice(0, n)), ("towers", tower_obs, slice(n, 2 * n))):
+                out[g] = TensorDict._new_unsafe({"observation": ob, "active": active[:, sl].clone(),
+                                                 "valid": valid[:, sl].clone()},
+                                                batch_size=torch.Size([b, n]), device=self.device)
+            return out
+        ones, zeros = rover_obs.new_ones(b, n, 1), rover_obs.new_zeros(b, n, 1)
+        obs = torch.cat([torch.cat([ones, zeros, rover_obs, rover_obs.new_zeros(b, n, self.tower_dim)], -1),
+                         torch.cat([zeros, ones, tower_obs.new_zeros(b, n, self.rover_dim), tower_obs], -1)], 1)
+        entries = {"observation": obs, "active": active.clone(), "valid": valid.clone()}
+        if self.cfg.info_mode == "graph":
+            k = 2 * n
+            entries["node_features"] = obs.unsqueeze(1).expand(b, k, k, obs.shape[-1]).clone()
+            entries["node_type"] = torch.zeros(b, k, k, dtype=torch.long, device=self.device)
+            entries["edge_mask"] = self._partners() & active.unsqueeze(-1) & active.unsqueeze(-2)
+            entries["edge_dist"] = obs.new_zeros(b, k, k)
+        return {"agents": TensorDict._new_unsafe(entries, batch_size=torch.Size([b, 2 * n]), device=self.device)}
+
+    def _partners(self) -> torch.Tensor:
+        """[B, 2n, 2n] bool, entry (k, j): agent j is agent k's partner (rovers 0..n-1, towers n..2n-1)."""
+        s, b, n = self._s, self.batch_size[0], self.n_pairs
+        partner = torch.cat([n + s["rover_tower"], s["tower_rover"]], 1)  # [B, 2n]
+        return torch.nn.functional.one_hot(partner, 2 * n).to(torch.bool)
 
     def _episode_metrics(self, within_now: torch.Tensor) -> torch.Tensor:
         s, steps, n = self._s, self.steps_per_episode, self.n_pairs
@@ -355,8 +409,9 @@ class RoverTowerEnv(EnvBase):
     # ------------------------------------------------------------------ user helpers
     @property
     def group_map(self) -> dict[str, list[str]]:
-        return {"rovers": [f"rover_{i}" for i in range(self.n_pairs)],
-                "towers": [f"tower_{i}" for i in range(self.n_pairs)]}
+        rovers = [f"rover_{i}" for i in range(self.n_pairs)]
+        towers = [f"tower_{i}" for i in range(self.n_pairs)]
+        return {"rovers": rovers, "towers": towers} if self.cfg.groups == "classes" else {"agents": rovers + towers}
 
     @property
     def state(self) -> dict[str, torch.Tensor]:

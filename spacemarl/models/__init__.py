@@ -56,11 +56,12 @@ def build_encoder(model_cfg: Any, node_features: int = 6, n_types: int = 4) -> G
                         layers=_field(model_cfg, "graph_layers"), backend=_field(model_cfg, "graph_backend"))
 
 
-def build_actor_critic(model_cfg: Any, obs_dim: int, n_actions: int = 5,
-                       n_agents: int | None = None) -> tuple[AgentNet, AgentNet]:
+def build_actor_critic(model_cfg: Any, obs_dim: int, n_actions: int = 5, n_agents: int | None = None,
+                       node_features: int = 6) -> tuple[AgentNet, AgentNet]:
     """(actor, critic) for ``model_cfg.name`` in {'graph', 'mlp'}.
 
-    ``obs_dim``: width of ``("agents", "observation")`` (6 in graph/local mode, 6 + 2(E-1) global).
+    ``obs_dim``: width of ``("agents", "observation")`` (6 in graph/local mode, 6 + 2(E-1) global);
+    ``node_features``: width of the graph's node features (the env's ``node_features`` entry).
     Graph: :class:`GraphActor` / :class:`GraphCritic`, each with its own :class:`GraphEncoder`.
     MLP: :class:`MLPActor` / :class:`MLPCritic` (centralised: needs ``n_agents``).
     """
@@ -71,8 +72,8 @@ def build_actor_critic(model_cfg: Any, obs_dim: int, n_actions: int = 5,
             raise ValueError("build_actor_critic(actor_sharing='individual') needs n_agents")
         per_agent = n_agents
     if name == "graph":
-        actor = GraphActor(build_encoder(model_cfg), obs_dim, n_actions, hidden, recurrent, per_agent)
-        critic = GraphCritic(build_encoder(model_cfg), hidden, recurrent, _field(model_cfg, "critic_global_state"),
+        actor = GraphActor(build_encoder(model_cfg, node_features), obs_dim, n_actions, hidden, recurrent, per_agent)
+        critic = GraphCritic(build_encoder(model_cfg, node_features), hidden, recurrent, _field(model_cfg, "critic_global_state"),
                              obs_dim, n_agents, _field(model_cfg, "critic_own_observation"),
                              n_actions if _field(model_cfg, "critic_uses_action") else 0)
         return actor, critic

@@ -199,3 +199,22 @@ def test_feature_normalization_is_layernorm_of_the_mlp_inputs():
 def test_bad_async_method_settings(tmp_path, method, model, match):
     with pytest.raises(ConfigError, match=match):
         run_cfg(tmp_path, method, model)
+
+
+def test_one_network_for_rovers_and_towers_on_the_pair_graph(tmp_path):
+    """AsyncCoMARL on Rover-Tower (thesis 714): one shared actor over both classes' block observations,
+    its encoder as wide as the env's node features; it collects, updates and is rebuilt from a checkpoint."""
+    from spacemarl.envs import RoverTowerConfig
+    from spacemarl.algorithms.mappo import MAPPO
+    cfg = run_cfg(tmp_path, model=ModelConfig(name="graph", critic_own_observation=True))
+    cfg = validate(replace(cfg, env=RoverTowerConfig(mode="async", groups="single", info_mode="graph",
+                                                     episode_length=20)))
+    ex = Experiment(cfg)
+    al = ex.algorithm
+    width = ex.env.observation_spec["agents", "node_features"].shape[-1]
+    assert width == 2 + (4 + 5 + 4) + (4 + 4)
+    assert al.actors["agents"].encoder.node_features == width == al.critics["agents"].encoder.node_features
+    data = collect(ex.env, al.collection_policy(), 1, al.stored_keys)
+    assert torch.isfinite(torch.tensor(list(al.update(data).values()))).all()
+    policy = MAPPO.policy_from_state(al.state_dict(), ex.env)
+    assert policy is not None
