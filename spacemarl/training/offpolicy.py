@@ -214,13 +214,14 @@ class OffPolicyAlgorithm(Algorithm):
         return torch.optim.Adam(list(params), lr=self.a.lr, eps=self.a.adam_eps, weight_decay=self.a.weight_decay)
 
     def optimize(self, loss: torch.Tensor, optimizer: torch.optim.Optimizer, params: list[torch.Tensor],
-                 what: str) -> torch.Tensor:
-        """Backward, clip to ``max_grad_norm``, step; a non-finite loss is a clear error. Returns the grad norm."""
+                 what: str, max_norm: float | None = None) -> torch.Tensor:
+        """Backward, clip to ``max_norm`` (default ``max_grad_norm``), step; a non-finite loss is a clear
+        error. Returns the grad norm."""
         if not torch.isfinite(loss):
             raise TrainingError(f"non-finite {what} loss ({float(loss.detach()):.4g}); try a smaller algorithm.lr")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        norm = nn.utils.clip_grad_norm_(params, self.a.max_grad_norm)
+        norm = nn.utils.clip_grad_norm_(params, self.a.max_grad_norm if max_norm is None else max_norm)
         optimizer.step()
         return norm.detach()
 
@@ -264,6 +265,11 @@ class OffPolicyAlgorithm(Algorithm):
         elif self.updates % a.hard_update_interval_episodes == 0:
             self.target.load_state_dict(self.online.state_dict())
 
+    def updates_due(self, episodes: int, steps: int) -> int:
+        """Gradient steps after collecting ``episodes`` episodes of ``steps`` steps (``self.frames`` already
+        counts them): one per ``train_interval_episodes`` episodes (A.2)."""
+        return episodes // self.a.train_interval_episodes
+
     # ---------------------------------------------------------------- Algorithm interface
     @property
     def stored_keys(self) -> dict[str, list[str]]:
@@ -289,7 +295,7 @@ class OffPolicyAlgorithm(Algorithm):
                                    "buffer_episodes": float(len(self.buffer))}
         if self._collecting_randomly:
             return stats
-        n_updates = b // self.a.train_interval_episodes
+        n_updates = self.updates_due(b, t)
         sums: dict[str, float] = {}
         for _ in range(n_updates):
             out = self.train_step(self.buffer.sample())
