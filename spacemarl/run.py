@@ -95,9 +95,10 @@ def without_task_for_taskless_env(argv: list[str]) -> list[str]:
     """``argv`` plus ``~task`` when it picks an env family without tasks (``env=rover_tower``) and says
     nothing about the task: the default ``task: rendezvous`` belongs to the satellite families only."""
     from spacemarl.config import TASKLESS_ENVS
-    picks = {a.split("=", 1)[1] for a in argv if a.startswith(("env=", "override env="))}
-    mentions_task = any(a.lstrip("+~").startswith("task") for a in argv)
-    return [*argv, "~task"] if picks & set(TASKLESS_ENVS) and not mentions_task else argv
+    at = [i for i, a in enumerate(argv) if a.startswith("env=") and a.split("=", 1)[1] in TASKLESS_ENVS]
+    if not at or any(a.lstrip("+~").startswith("task") for a in argv):
+        return argv
+    return [*argv[:at[-1] + 1], "~task", *argv[at[-1] + 1:]]  # beside it: Hydra's flags may follow
 
 
 def main() -> None:

@@ -292,6 +292,18 @@ def _table4_2() -> Table:
                  [CH4_NOTE])
 
 
+TABLE4_3_METHODS = (("asyncmappo_rover", "asyncMAPPO"), ("asynccomarl_rover", "AsyncCoMARL"))
+
+
+def _table4_3() -> Table:
+    rows = [r for r in CH4_ROWS if r[0] != "#col"]  # the task has no collisions (thesis 703)
+    entries = [Entry(ml, label, {"x": {"method": m}}, v, fmt) for m, ml in TABLE4_3_METHODS for label, v, fmt in rows]
+    return Table("table4_3", "Table 4.3: the asynchronous methods on Rover-Tower (4 rovers, 4 towers)", entries,
+                 [CH4_NOTE, "f_comm on Rover-Tower: the rover-tower pair channels that pass (both members act) over "
+                            "4 channels x steps. AsyncCoMARL and asyncMAPPO use one network for rovers and towers "
+                            "(env.groups=single), MAAC one per class (thesis 714)."])
+
+
 def _pct_improvement(metric: str, lower_better: bool) -> Value:
     """100 (ours - MARL) / MARL, sign flipped where lower is better (Table 4.4)."""
     def f(jobs):
@@ -329,4 +341,4 @@ def _table4_5() -> Table:
 
 TABLES: dict[str, Table] = {t.name: t for t in (_fig3_3(), _table3_2(), _table3_3(), _table3_4(), _table3_5(),
                                                  _table3_6(), _table3_7(), _table_a3(), _table4_1(), _table4_2(),
-                                                 _table4_4(), _table4_5())}
+                                                 _table4_3(), _table4_4(), _table4_5())}

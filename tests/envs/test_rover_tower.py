@@ -413,6 +413,7 @@ def test_the_cli_drops_the_satellite_task_for_taskless_families():
     taskless = {name.removesuffix(".yaml") for name, node in options.items()
                 if "task" not in {f.name for f in fields(type(node.node._metadata.object_type()))}}
     assert taskless == set(TASKLESS_ENVS)
-    assert without_task_for_taskless_env(["env=rover_tower", "seed=1"]) == ["env=rover_tower", "seed=1", "~task"]
+    assert without_task_for_taskless_env(["env=rover_tower", "seed=1"]) == ["env=rover_tower", "~task", "seed=1"]
+    assert without_task_for_taskless_env(["-m", "env=rover_tower", "--cfg", "job"])[:3] == ["-m", "env=rover_tower", "~task"]
     assert without_task_for_taskless_env(["env=rover_tower", "~task"]) == ["env=rover_tower", "~task"]
     assert without_task_for_taskless_env(["env=cw"]) == ["env=cw"]

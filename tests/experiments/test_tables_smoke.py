@@ -244,3 +244,18 @@ def test_table4_2_and_4_4_cells(tmp_path):
     assert rows[("2", "# col")] in ("ok", "failed") and rows[("3", "S%")] == "not run"
     marl = yaml.safe_load((job(sweep, "method=asynccomarl_marl") / ".hydra" / "config.yaml").read_text())
     assert (marl["model"]["graph_encoder"], marl["env"]["max_active"]) == ("mean", 2)
+
+
+def test_table4_3_rover_tower(tmp_path):
+    sweep = tmp_path / "t43"
+    run_table("table4_3", sweep, fast=CH4_FAST)
+    assert statuses(sweep) == {"ok"}
+    cells = {}
+    for d in job_dirs(sweep):
+        cfg = yaml.safe_load((d / ".hydra" / "config.yaml").read_text())
+        cells[cfg["algorithm"]["name"]] = (cfg["env"]["mode"], cfg["env"]["groups"], cfg["env"]["info_mode"],
+                                           cfg["model"]["actor_sharing"])
+    assert cells["asynccomarl"] == ("async", "single", "graph", "shared")  # one network for both classes
+    assert cells["asyncmappo"] == ("async", "single", "local", "shared")
+    rows = {(r["row"], r["column"]) for r in report_rows(sweep)}
+    assert ("AsyncCoMARL", "S%") in rows and not any(c == "#col" for _, c in rows)
