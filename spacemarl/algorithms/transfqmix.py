@@ -223,13 +223,13 @@ class TransfMixer(nn.Module):
                  ) -> tuple[Tensor, Tensor]:
         """q [M, N], state and hidden [M, N, emb], hyper [M, 3, emb], live [M, N] -> (Q_tot [M], hyper_new)."""
         n = q.shape[-1]
-        x = torch.cat([state, hidden, hyper], 1)
-        mask = torch.cat([live, live, live.new_ones(live.shape[0], 3)], 1)
-        out = self.transformer(x, mask)
-        w1, b1, w2 = out[:, n:2 * n].abs(), out[:, 2 * n], out[:, 2 * n + 1].abs()
-        b2 = F.relu(self.hyper_b2(out[:, 2 * n + 2])).squeeze(-1)
+        x = torch.cat([hidden, hyper, state], 1)  # the state tokens last: the last block reads only the others
+        mask = torch.cat([live, live.new_ones(live.shape[0], 3), live], 1)
+        out = self.transformer(x, mask, n_out=n + 3)
+        w1, b1, w2 = out[:, :n].abs(), out[:, n], out[:, n + 1].abs()
+        b2 = F.relu(self.hyper_b2(out[:, n + 2])).squeeze(-1)
         hidden_layer = F.elu(torch.einsum("mn,mne->me", q, w1) + b1)
-        return (hidden_layer * w2).sum(-1) + b2, out[:, 2 * n:]
+        return (hidden_layer * w2).sum(-1) + b2, out[:, n:]
 
     def forward(self, q: Tensor, state: Tensor, hidden: Tensor, live: Tensor, is_init: Tensor) -> Tensor:
         """Q_tot [E, T] of q [E, T, N], state tokens and agent hidden states [E, T, N, emb], live [E, T, N],
