@@ -40,7 +40,8 @@ TOY = EnvConfig(info_mode="local", dynamics="ground", n_agents=1, n_obstacles=0,
 @pytest.mark.slow
 def test_learner_learns_the_toy(tmp_path):
     """The learner tests' one-agent ground toy with every MAAC default (main.py: batch 1024, 4 updates per
-    100 env steps, tau 1e-3, reward scale 100). Measured greedy success (seed 0): 0.XX at 24k frames; random 0.08."""
+    100 env steps, tau 1e-3, reward scale 100). Measured greedy success (seed 0): 0.52 at 8k frames, 0.71 at
+    16k, 0.98 at 20k, 1.00 at 24k; random 0.08. With the advantage's sign flipped it fails."""
     cfg = make_cfg(tmp_path, TOY, {"buffer_transitions": 1_000_000, "batch_transitions": 1024},
                    num_envs=32, total_frames=24_000, eval_every=1000, checkpoint_every=1000, eval_episodes=100)
     ev = train(cfg)["final_eval"]
@@ -181,7 +182,8 @@ def test_counterfactual_baseline_and_actor_loss_by_a_loop(tmp_path):
     """Actor loss = mean over live agents of log pi(a) (log pi(a) / scale - (Q(a) - sum_b pi(b) Q(b))), with
     Q(b) evaluated by re-running the critic once per alternative action b of agent i, the others' sampled
     actions fixed; plus 1e-3 mean logit^2."""
-    al, batch = _learner(tmp_path)
+    al, batch = _learner(tmp_path, AsyncEnvConfig(n_agents=3, info_mode="local", episode_length=25))
+    assert not bool((batch["agents", "active"]).all())  # steps that are not live leave the mean
     gen_state = al.explore_gen.get_state()
     losses = al.actor_losses(batch)
     al.explore_gen.set_state(gen_state)  # the same samples again
@@ -260,3 +262,10 @@ def test_soft_td_target_bootstraps_at_the_next_decision(tmp_path):
                 else:
                     assert not has_target[b, s, i]
     assert bool(has_target[0, 19, 1]) and float(y[0, 19, 1]) == pytest.approx(float(r[0, 19, 1]))
+    # the critic's TD loss: the mean over live agent-steps that have a target
+    al.explore_gen.set_state(state)
+    _, stats = al.critic_loss(batch)
+    q = al.online["critic"](obs, {"agents": F.one_hot(gd.get("action"), 5).float()}, live)[0]["agents"]
+    q = q.gather(-1, gd.get("action").unsqueeze(-1)).squeeze(-1)
+    keep = live["agents"] & has_target
+    assert float(stats["loss_q"]) == pytest.approx(float(((q - y)[keep] ** 2).mean()), rel=1e-5)
