@@ -10,14 +10,17 @@ shared by the group's agents; every network is feed-forward on the current step 
                    x_i^m = sum_{j != i, j live} softmax_j(q_i . k_j / sqrt(d)) v_j   (0 when no j is live)
   Q_g(o, a)_i(.)     MLP([s_i, x_i^1..x_i^4]) -> a value for each of agent i's actions
 Updates, every ``steps_per_update`` collected env steps ``num_updates`` gradient steps (main.py), each on
-``batch_transitions`` transitions (whole sampled episodes: every step of ceil(batch / T) episodes):
+``batch_transitions`` transitions: every step of ceil(batch / T) sampled whole episodes (MAAC draws
+transitions uniformly: the same count, correlated within an episode; the networks being feed-forward,
+only the next live step of each agent is needed beside the current one):
   critic   y_i(t) = r_i(t) + gamma Q^target_i(t', a'(t')) - log pi^target_i(a'_i(t')) / reward_scale, a'
            sampled from the target actors (attention_sac.py ``update_critic``: the entropy term is not
            discounted), t' = agent i's next live step (t + 1 in a sync env; the next decision in an async
            one, gamma per decision as SPEC 7). Loss: mean over live agent-steps of (Q_i(t, a_i) - y_i)^2
            + ``attend_reg`` * sum over heads of the mean squared attention logit (MAAC's regulariser).
-  actors   a ~ pi for every agent; A_i = Q_i(a_i) - sum_b pi_i(b) Q_i(b) (the counterfactual baseline:
-           the others' sampled actions kept, agent i's action varied); loss = mean over live agent-steps
+  actors   a ~ pi for every agent; A_i = Q_i(a_i) - sum_b pi_i(b) Q_i(b), the counterfactual baseline (the
+           others' sampled actions kept; Q_i has one output per own action and agent i's action enters only
+           the others' keys and values, so one critic pass gives every Q_i(b)); loss = mean over live agent-steps
            of log pi_i(a_i) (log pi_i(a_i) / reward_scale - A_i), the bracket detached,
            + 1e-3 mean logit^2 (attention_sac.py ``update_policies``); the critic is frozen.
   targets  Polyak with tau on the critic and the actors after every gradient step.
@@ -56,8 +59,8 @@ class MAACConfig(OffPolicyConfig):
     """MAAC's hyperparameters; each default's source in shariqiqbal2810/MAAC is named beside it.
 
     Inherited and not read: ``batch_episodes`` and ``buffer_episodes`` (sized from ``batch_transitions``
-    and ``buffer_transitions``), ``train_interval_episodes`` (``steps_per_update``), ``double_q``,
-    ``max_grad_norm`` is the critic's clip."""
+    and ``buffer_transitions``), ``train_interval_episodes`` (``steps_per_update`` replaces it) and
+    ``double_q``. ``max_grad_norm`` clips the critic, ``policy_max_grad_norm`` each actor."""
 
     name: str = "maac"
     lr: float = 1e-3  # main.py --pi_lr 0.001 (the actors' Adam)

@@ -23,13 +23,14 @@ from tests.training.test_offpolicy import check_resume_is_exact
 from tests.training.test_training import _rows
 
 MODEL = ModelConfig(name="mlp", hidden=128, recurrent=False)  # method=maac's: MAAC's MLPs of hidden 128
-# a small buffer and batch and a warm-up of one iteration, so that a few iterations train
+# a small buffer and batch, so that every iteration of a short run trains
 SMALL = {"buffer_transitions": 2000, "batch_transitions": 100}
 
 
 def make_cfg(tmp_path, env=None, algo=None, model=MODEL, **budget):
     b = replace(BUDGETS["smoke"], **{"num_envs": 8, "total_frames": 2 * 8 * 25, "eval_episodes": 4, **budget})
-    return validate(RunConfig(env=env or EnvConfig(info_mode="local"), algorithm=MAACConfig(**{**SMALL, **(algo or {})}),
+    algo = MAACConfig(**{**SMALL, **(algo or {})})
+    return validate(RunConfig(env=env or EnvConfig(info_mode="local"), algorithm=algo,
                               model=model, budget=b, run_dir=str(tmp_path),
                               logger=LoggerConfig(backends=["csv"], progress_bar=False)))
 
