@@ -268,7 +268,8 @@ CH4_ROWS = (("f_comm", _fe("comm_frequency"), "{:.2f}"), ("T", _fe("episode_frac
 CH4_NOTE = ("Chapter-4 metrics (SPEC 6/7): f_comm = comm_frequency (masked agent-agent edges over N(N-1) x steps), "
             "T = episode_fraction, #col = collisions_per_agent, S% = success_rate; the thesis reports no reward.")
 # Table 4.2's methods: each baseline issue adds one (method config, thesis row label) entry here.
-TABLE4_2_METHODS = (("asyncmappo", "asyncMAPPO"), ("asynccomarl", "AsyncCoMARL"))
+TABLE4_2_METHODS = (("asyncmappo", "asyncMAPPO"), ("maac", "MAAC"), ("transfqmix", "TransfQMix"),
+                    ("asynccomarl", "AsyncCoMARL"))
 REWARD_ROWS = (("repeated", "Repeated"), ("piecewise", "Piecewise"), ("single", "Single"),
                ("single_active", "Single + Active"))
 
@@ -292,7 +293,8 @@ def _table4_2() -> Table:
                  [CH4_NOTE])
 
 
-TABLE4_3_METHODS = (("asyncmappo_rover", "asyncMAPPO"), ("asynccomarl_rover", "AsyncCoMARL"))
+TABLE4_3_METHODS = (("maac_rover", "MAAC"), ("asyncmappo_rover", "asyncMAPPO"), ("transfqmix_rover", "TransfQMix"),
+                    ("asynccomarl_rover", "AsyncCoMARL"))
 
 
 def _table4_3() -> Table:
@@ -301,7 +303,8 @@ def _table4_3() -> Table:
     return Table("table4_3", "Table 4.3: the asynchronous methods on Rover-Tower (4 rovers, 4 towers)", entries,
                  [CH4_NOTE, "f_comm on Rover-Tower: the rover-tower pair channels that pass (both members act) over "
                             "4 channels x steps. AsyncCoMARL and asyncMAPPO use one network for rovers and towers "
-                            "(env.groups=single), MAAC one per class (thesis 714)."])
+                            "(env.groups=single), MAAC one per class (thesis 714); TransfQMix's tokens are the pair "
+                            "graph's nodes, as AsyncCoMARL's."])
 
 
 def _pct_improvement(metric: str, lower_better: bool) -> Value:

@@ -248,7 +248,7 @@ def test_table4_2_and_4_4_cells(tmp_path):
 
 def test_table4_3_rover_tower(tmp_path):
     sweep = tmp_path / "t43"
-    run_table("table4_3", sweep, fast=CH4_FAST)
+    run_table("table4_3", sweep, fast=("budget.total_frames=2000", "env.episode_length=25"))
     assert statuses(sweep) == {"ok"}
     cells = {}
     for d in job_dirs(sweep):
@@ -257,5 +257,7 @@ def test_table4_3_rover_tower(tmp_path):
                                            cfg["model"]["actor_sharing"])
     assert cells["asynccomarl"] == ("async", "single", "graph", "shared")  # one network for both classes
     assert cells["asyncmappo"] == ("async", "single", "local", "shared")
+    assert cells["maac"][:3] == ("async", "classes", "local")  # one network per class (thesis 714)
+    assert cells["transfqmix"][:3] == ("async", "single", "graph")
     rows = {(r["row"], r["column"]) for r in report_rows(sweep)}
     assert ("AsyncCoMARL", "S%") in rows and not any(c == "#col" for _, c in rows)

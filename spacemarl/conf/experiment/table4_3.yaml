@@ -18,4 +18,4 @@ env:
 hydra:
   sweeper:
     params:
-      method: asynccomarl_rover,asyncmappo_rover
+      method: maac_rover,asyncmappo_rover,transfqmix_rover,asynccomarl_rover
