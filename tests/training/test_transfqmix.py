@@ -137,11 +137,12 @@ def test_hidden_token_is_carried_and_sequence_equals_steps():
 @pytest.mark.slow
 def test_transfqmix_learns_the_toy(tmp_path):
     """One agent, ground dynamics, 150 m goal radius (the learner tests' toy), graph information;
-    transf_qmix.yaml's settings except a 10k-step epsilon anneal (the toy's budget). Measured greedy
-    success (seed 0, 100 episodes): 0.12 / 0.19 / 0.50 / 0.76 / 1.00 / 1.00 / 1.00 at 3.2k / 9.6k / 12.8k /
-    16k / 19.2k / 22.4k / 25.6k frames; about 700 s on one core of a loaded 2-core machine (~0.7 s per
-    gradient step on 32 episodes: two recurrent transformers and two recurrent mixers over 25 steps)."""
-    algo = TransfQMixConfig(epsilon_anneal_frames=10_000)
+    transf_qmix.yaml's settings except the toy's budget: a 10k-step epsilon anneal and one gradient step
+    per 4 collected episodes (the update's cost is per step, not per episode). Measured greedy success
+    (seed 0, 100 episodes): 0.13 / 0.07 / 0.15 / 0.06 / 0.44 / 0.89 / 1.00 at 6.4k / 12.8k / 25.6k / 32k /
+    38.4k / 44.8k / 51.2k frames, 330 s on one core of a loaded 2-core machine. With a step per episode
+    (A.2): 0.76 / 1.00 at 16k / 19.2k frames but 700 s."""
+    algo = TransfQMixConfig(epsilon_anneal_frames=10_000, train_interval_episodes=4)
     cfg = validate(RunConfig(env=EnvConfig(info_mode="graph", **TOY), algorithm=algo, model=ModelConfig(name="mlp"),
                              run_dir=str(tmp_path),
                              budget=replace(BUDGETS["smoke"], num_envs=32, total_frames=TOY_FRAMES, eval_episodes=100,
@@ -153,7 +154,7 @@ def test_transfqmix_learns_the_toy(tmp_path):
     assert ev["success_rate"] >= 0.8, ev
 
 
-TOY_FRAMES = 25_600
+TOY_FRAMES = 51_200
 
 
 @pytest.mark.parametrize("env", ["sync", "async", "rover_tower"])
