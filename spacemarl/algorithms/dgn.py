@@ -9,8 +9,10 @@ Network, per agent i at one step (no recurrence, as in pytorch_DGN):
   Q_i(., a) = W_q [h0_i, h1_i, h2_i]                               (the paper concatenates every layer)
 N(i): the agents within the sensing radius, i.e. the agent-agent edges of the entity graph (SPEC 4),
 which is why DGN runs with ``info_mode=graph`` (it reads only ``observation`` and ``edge_mask``).
-Loss: per live agent-step (Q_i(t, a_i) - y_i)^2 with y_i = r_i + gamma (1 - terminated) max_a Q^target_i(t+1, a)
-(argmax of the online net with ``double_q``), plus, when ``relation_coeff > 0`` (DGN+R's temporal
+Loss: per live agent-step (Q_i(t, a_i) - y_i)^2 with y_i = r_i + gamma max_a Q^target_i(t', a) (argmax of the
+online net with ``double_q``), t' the agent's next live step: t + 1 in a synchronous env, its next decision
+in the async env (SPEC 7, one gamma per decision; ``env=async_satellite``, where an agent that does not act
+at t is no neighbour either); none after a termination or an agent's finish, plus, when ``relation_coeff > 0`` (DGN+R's temporal
 relation regulariser), relation_coeff * KL(att^target(t+1) || att(t)) averaged over layers and heads.
 """
 from __future__ import annotations
@@ -25,7 +27,8 @@ from torch import Tensor, nn
 
 from spacemarl.algorithms import register_algorithm
 from spacemarl.errors import ConfigError, check_range
-from spacemarl.training.offpolicy import OffPolicyAlgorithm, OffPolicyConfig
+from spacemarl.models.actor_critic import agent_masks
+from spacemarl.training.offpolicy import OffPolicyAlgorithm, OffPolicyConfig, at_next_decision
 from spacemarl.training.ppo_update import masked_mean
 
 
@@ -85,9 +88,9 @@ class DGNNet(nn.Module):
         n = obs.shape[-2]
         adj = agents["edge_mask"][..., :n].to(torch.bool)  # agent j sends to agent i (entities 0..N-1 are agents)
         eye = torch.eye(n, dtype=torch.bool, device=obs.device)
-        live = agents.get("valid", None)
+        live = agent_masks(agents)  # valid & active: an agent that is not acting at t is no neighbour
         if live is not None:
-            adj = adj & live.to(torch.bool).unsqueeze(-2)
+            adj = adj & live.unsqueeze(-2)
         adj = adj | eye
         h = torch.relu(self.encoder(self.norm(obs)))
         feats, atts = [h], []
@@ -140,7 +143,6 @@ class DGN(OffPolicyAlgorithm):
     def train_step(self, batch: TensorDict) -> dict[str, torch.Tensor]:
         a = self.a
         done = batch.get("done")
-        continues, has_target = self.bootstrap_masks(batch)
         td_terms, reg_terms = [], []
         for g in self.groups:
             gd = batch.get(g)
@@ -150,9 +152,11 @@ class DGN(OffPolicyAlgorithm):
             with torch.no_grad():
                 q_tgt, atts_tgt = self.target["q"][g].q_and_attention(gd)
                 best = (q if a.double_q else q_tgt).argmax(-1, keepdim=True)
-                q_next = self.next_step(q_tgt.gather(-1, best).squeeze(-1))
-                y = self.rewards(gd, g) + a.gamma * continues.unsqueeze(-1) * q_next
-            td_terms.append(masked_mean((chosen - y) ** 2, live & has_target.unsqueeze(-1)))
+                # bootstrap from the agent's next decision (t + 1 in a synchronous env), one gamma per decision
+                q_next, has_next, has_target = at_next_decision(q_tgt.gather(-1, best).squeeze(-1), live, batch,
+                                                                gd.get("valid"))
+                y = self.rewards(gd, g) + a.gamma * has_next.to(q_next.dtype) * q_next
+            td_terms.append(masked_mean((chosen - y) ** 2, live & has_target))
             if a.relation_coeff > 0:
                 pairs = ~done  # steps with a next step in the same episode
                 for att, att_t in zip(atts, atts_tgt):

@@ -48,7 +48,7 @@ from torch import Tensor, nn
 
 from spacemarl.algorithms import register_algorithm
 from spacemarl.errors import ConfigError, check_range
-from spacemarl.training.offpolicy import FeatureNormMLP, OffPolicyAlgorithm, OffPolicyConfig
+from spacemarl.training.offpolicy import FeatureNormMLP, OffPolicyAlgorithm, OffPolicyConfig, at_next_decision
 from spacemarl.training.policy import sample_categorical
 from spacemarl.training.ppo_update import masked_mean
 from spacemarl.training.replay import EpisodeReplay
@@ -139,15 +139,6 @@ class AttentionCritic(nn.Module):
         return out, logits, allowed
 
 
-def next_live_index(live: Tensor) -> Tensor:
-    """live [E, T, N] -> for each step the index of the agent's next live step after it, T where none."""
-    t = live.shape[1]
-    steps = torch.arange(t, device=live.device).view(1, t, 1)
-    idx = torch.where(live, steps, torch.full_like(steps, t))
-    suffix_min = idx.flip(1).cummin(1).values.flip(1)  # first live step at or after t
-    return torch.cat([suffix_min[:, 1:], torch.full_like(suffix_min[:, :1], t)], 1)
-
-
 @register_algorithm("maac", MAACConfig)
 class MAAC(OffPolicyAlgorithm):
     """Per-group actors and one attention critic (module docstring); an Adam per actor and one for the critic."""
@@ -235,17 +226,12 @@ class MAAC(OffPolicyAlgorithm):
         logp_next = torch.cat([torch.log_softmax(logits[g], -1).gather(-1, idx[g].unsqueeze(-1)).squeeze(-1)
                                for g in self.groups], -1)
         alive = torch.cat([live[g] for g in self.groups], -1)
-        t = alive.shape[1]
-        nxt = next_live_index(alive)
-        has_next = nxt < t
-        at = nxt.clamp(max=t - 1)
+        valid = torch.cat([batch.get(g).get("valid") for g in self.groups], -1)
         # MAAC: y = r + gamma Q'(t') - log pi'(a'(t')) / reward_scale, the entropy term undiscounted
-        future = a.gamma * q_next.gather(1, at) - logp_next.gather(1, at) / a.reward_scale
+        future, has_next, has_target = at_next_decision(a.gamma * q_next - logp_next / a.reward_scale, alive, batch,
+                                                        valid)
         r = torch.cat([self.rewards(batch.get(g), g) for g in self.groups], -1)
-        y = r + has_next.to(r.dtype) * future
-        finished = ~torch.cat([batch.get(g).get("valid")[:, -1] for g in self.groups], -1)  # [E, N]
-        terminated = batch.get("terminated")[:, -1:]  # [E, 1]
-        return y, has_next | (finished | terminated).unsqueeze(1)
+        return r + has_next.to(r.dtype) * future, has_target
 
     def critic_loss(self, batch: TensorDict) -> tuple[Tensor, dict[str, Tensor]]:
         """Mean squared soft TD error over live agent-steps with a target, plus the attention regulariser."""

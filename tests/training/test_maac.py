@@ -8,7 +8,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from spacemarl.algorithms.maac import AttentionCritic, MAACConfig, next_live_index
+from spacemarl.algorithms.maac import AttentionCritic, MAACConfig
+from spacemarl.training.offpolicy import next_live_index
 from spacemarl.algorithms.random import RandomConfig
 from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import AsyncEnvConfig, EnvConfig
