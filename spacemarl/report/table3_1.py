@@ -30,12 +30,15 @@ THESIS_ROWS = {"rmappo_global": "Global RMAPPO", "rmappo_local": "Local RMAPPO",
 
 
 def method_overrides(path: Path) -> dict[str, str]:
-    """The ``override /group: option`` entries of a method config, by group."""
+    """The ``override /group: option`` entries of a method config, by group; a method that builds on
+    another (a plain ``- <method>`` default, e.g. ``asynccomarl_rover``) starts from that one's."""
     out = {}
     for item in OmegaConf.to_container(OmegaConf.load(path)).get("defaults", []):
         if isinstance(item, dict):
             for k, v in item.items():
                 out[k.replace("override ", "").strip().lstrip("/")] = str(v)
+        elif item != "_self_":
+            out = {**method_overrides(path.parent / f"{item}.yaml"), **out}
     return out
 
 
