@@ -32,12 +32,12 @@ def floor_check(b: int, n: int, rate: float) -> str:
 def time_env(b: int, n: int, steps: int, backend: str, info_mode: str = "graph") -> float:
     env = make_env("cw", "rendezvous", n_agents=n, n_obstacles=3, num_envs=b, info_mode=info_mode, seed=0,
                    backend=backend)
-    return steps_per_second(env, b, n, steps)
+    return steps_per_second(env, b, steps)
 
 
-def steps_per_second(env, b: int, n: int, steps: int) -> float:
+def steps_per_second(env, b: int, steps: int) -> float:
     """env-steps/s of ``env`` through step_and_maybe_reset under random actions (every agent group's),
-    after 20 warm-up steps. ``n`` is unused (kept for the callers' signature)."""
+    after 20 warm-up steps."""
     gen = torch.Generator().manual_seed(0)
     groups = {g: env.full_action_spec[g, "action"].shape[-1] for g in env.group_map}
     actions = {g: torch.randint(0, 5, (16, b, k), generator=gen) for g, k in groups.items()}
@@ -71,7 +71,7 @@ def rover_tower_rows(quick: bool) -> None:
         for _ in range(3):
             for name, kw, _ in variants:
                 env = make_env(num_envs=4096, seed=0) if kw is None else build_env(RoverTowerConfig(**kw), 4096, seed=0)
-                best[name] = max(best[name], steps_per_second(env, 4096, 0, steps))
+                best[name] = max(best[name], steps_per_second(env, 4096, steps))
         for name, _, agents in variants:
             print(f"{threads:>7} {name:<40} {best[name]:>12.3g} {best[name] * agents:>14.3g}", flush=True)
 
@@ -82,7 +82,7 @@ def time_async_env(b: int, n: int, steps: int, backend: str, **settings) -> floa
     from spacemarl.envs.registry import build_env
     env = build_env(AsyncEnvConfig(n_agents=n, n_obstacles=3, info_mode="graph", backend=backend, **settings),
                     num_envs=b, seed=0)
-    return steps_per_second(env, b, n, steps)
+    return steps_per_second(env, b, steps)
 
 
 def async_rows(backend: str, quick: bool) -> None:
