@@ -73,9 +73,9 @@ def build_actor_critic(model_cfg: Any, obs_dim: int, n_actions: int = 5, n_agent
         per_agent = n_agents
     if name == "graph":
         actor = GraphActor(build_encoder(model_cfg, node_features), obs_dim, n_actions, hidden, recurrent, per_agent)
-        critic = GraphCritic(build_encoder(model_cfg, node_features), hidden, recurrent, _field(model_cfg, "critic_global_state"),
-                             obs_dim, n_agents, _field(model_cfg, "critic_own_observation"),
-                             n_actions if _field(model_cfg, "critic_uses_action") else 0)
+        critic = GraphCritic(build_encoder(model_cfg, node_features), hidden, recurrent,
+                             _field(model_cfg, "critic_global_state"), obs_dim, n_agents,
+                             _field(model_cfg, "critic_own_observation"), n_actions if _field(model_cfg, "critic_uses_action") else 0)
         return actor, critic
     if name == "mlp":
         if n_agents is None:
