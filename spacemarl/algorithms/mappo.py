@@ -128,6 +128,8 @@ class MAPPO(Algorithm):
         self.optimizer = torch.optim.Adam(params, lr=a.lr, eps=a.adam_eps, foreach=True if a.fast_update else None)
         # what the critic reads: the observation entries, the masks and (critic_uses_action) the action
         self.critic_keys = [*self.obs_keys, *MASK_KEYS, *(["action"] if cfg.model.critic_uses_action else [])]
+        # what the actor reads in the update (a subclass may add recorded entries, e.g. GCS's graph)
+        self.actor_keys = [*self.obs_keys, *MASK_KEYS]
         # the agents' carried rewards: the env's rewards at valid steps between two of an agent's
         # decisions belong to the earlier decision (async env, between_decisions=accumulate)
         self.carry_rewards = bool(getattr(env, "rewards_between_decisions", False)) and self.decision_masks
@@ -180,7 +182,7 @@ class MAPPO(Algorithm):
         c = a.chunk_length if self.cfg.model.recurrent else t
         chunks = data.reshape(b, t // c, c).reshape(b * (t // c), c)  # [chunks, c]
         chunk_h = {g: h.reshape(b * (t // c), *h.shape[2:]) for g, h in critic_h.items()}
-        actor_params, critic_params = list(self.actors.parameters()), list(self.critics.parameters())
+        clip_groups = self.clip_groups()
         whole = a.fast_update and a.num_minibatches == 1  # one minibatch of every chunk: no gather needed
         stats: dict[str, float] = {}
         count = 0
@@ -199,8 +201,7 @@ class MAPPO(Algorithm):
                                         f"{float(parts['loss_value']):.4g}); try a smaller algorithm.lr")
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
-                grad_norm = nn.utils.clip_grad_norm_(actor_params, a.max_grad_norm)
-                nn.utils.clip_grad_norm_(critic_params, a.max_grad_norm)
+                grad_norm = [nn.utils.clip_grad_norm_(ps, a.max_grad_norm) for ps in clip_groups][0]
                 self.optimizer.step()
                 parts["grad_norm"] = grad_norm.detach()
                 for k, v in parts.items():
@@ -208,6 +209,10 @@ class MAPPO(Algorithm):
                         stats[k] = stats.get(k, 0.0) + float(v)
                 count += 1
         return {k: v / count for k, v in stats.items()}
+
+    def clip_groups(self) -> list[list[nn.Parameter]]:
+        """Parameter groups whose gradient norms are clipped separately (the first one's norm is logged)."""
+        return [list(self.actors.parameters()), list(self.critics.parameters())]
 
     def _values_and_targets(self, data: TensorDict, g: str) -> torch.Tensor:
         """Adds (g, advantage | value_target | value_old) to ``data``; returns the critic state at chunk starts."""
@@ -251,7 +256,7 @@ class MAPPO(Algorithm):
     def _group_loss(self, mb: TensorDict, g: str, critic_h0: torch.Tensor) -> dict[str, torch.Tensor]:
         a = self.a
         gd = mb.get(g)
-        inputs = gd.select(*self.obs_keys, *MASK_KEYS)
+        inputs = gd.select(*self.actor_keys)
         is_init = mb.get("is_init")
         live = self.live(gd)
         logits, _ = self.actors[g].sequence(inputs, gd.get("actor_h")[:, 0], is_init)
