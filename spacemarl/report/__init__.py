@@ -19,6 +19,7 @@ from pathlib import Path
 import yaml
 
 from spacemarl.report.collect import NON_CELL_KEYS, Job, collect_jobs, override_map, read_manifest
+from spacemarl.report.provenance import SITTINGS, header_lines
 from spacemarl.report.tables import TABLES, Entry, Table
 from spacemarl.utils.io import atomic_write, atomic_write_text
 
@@ -155,7 +156,9 @@ def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sw
     cols = _ordered(r.entry.column for r in results)
     rows = _ordered(r.entry.row for r in results)
     by = {(r.entry.row, r.entry.column): r for r in results}
-    lines = [f"# {table.title}", "", f"Sweep: `{sweep_dir}`", "",
+    walls = [float(j.summary["wall_time_s"]) for j in jobs if j.ok and j.summary and "wall_time_s" in j.summary]
+    lines = [f"# {table.title}", "", f"Sweep: `{sweep_dir}`  ",
+             *header_lines(read_manifest(sweep_dir).get(SITTINGS, []), walls), "",
              "Each cell: ours, mean ± std over seeds (sample std; none with one seed), then *the thesis's value*.",
              ""]
     lines.append("| " + " | ".join(["", ""] + cols) + " |")
@@ -351,4 +354,20 @@ def write_report(sweep_dir: str | Path, table: str | None = None) -> dict:
             "failed_cells": sum(r.state in ("failed", "partial") for r in results), "markdown": md}
 
 
-__all__ = ["write_report", "thesis_values", "TABLES"]
+REPORT_FILES = ("report.md", "report.csv", "report.png")
+
+
+def publish(report: dict, dest_root: str | Path) -> Path:
+    """Copy the report files of ``report`` (what :func:`write_report` returned; not the run directories)
+    into ``dest_root/<table>/``, each file atomically; returns that folder (e.g. docs/results/table3_3)."""
+    out = report
+    dest = Path(dest_root) / out["table"]
+    for name in REPORT_FILES:
+        src = Path(out["report"]).parent / name
+        if src.exists():
+            data = src.read_bytes()
+            atomic_write(dest / name, lambda tmp, data=data: Path(tmp).write_bytes(data), suffix=src.suffix)
+    return dest
+
+
+__all__ = ["write_report", "publish", "thesis_values", "TABLES", "REPORT_FILES"]

@@ -1,10 +1,11 @@
-"""``python -m spacemarl.report <sweep dir> [--table NAME]``: (re)write report.md / .csv / .png."""
+"""``python -m spacemarl.report <sweep dir> [--table NAME] [--publish DIR]``: (re)write report.md / .csv /
+.png; with ``--publish docs/results`` also copy them to ``docs/results/<table>/``."""
 from __future__ import annotations
 
 import argparse
 import sys
 
-from spacemarl.report import TABLES, write_report
+from spacemarl.report import TABLES, publish, write_report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -12,9 +13,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("sweep_dir", help="a multirun directory, e.g. multirun/table3_3/2025-01-01_12-00-00")
     ap.add_argument("--table", choices=sorted(TABLES), help="which table (default: read from the sweep)")
     ap.add_argument("--quiet", action="store_true", help="do not print the report")
+    ap.add_argument("--publish", metavar="DIR", help="also copy the report files to DIR/<table>/ "
+                    "(e.g. docs/results)")
     args = ap.parse_args(argv)
     try:
         out = write_report(args.sweep_dir, args.table)
+        if args.publish:
+            print(f"published: {publish(out, args.publish)}", file=sys.stderr)
     except (FileNotFoundError, ValueError) as e:
         print(f"spacemarl.report: {e}", file=sys.stderr)
         return 2

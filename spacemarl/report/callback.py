@@ -2,7 +2,8 @@
 
 * ``on_multirun_start``: add every job of this sweep to ``sweep_manifest.json`` in the sweep
   directory (a union over the sweep and later reruns into it), so that cells that never started
-  are reported as missing rather than dropped.
+  are reported as missing rather than dropped; and this sitting's command, commit and machine
+  (:mod:`spacemarl.report.provenance`), which the report prints as its header.
 * ``on_job_start`` / ``on_job_end`` (in the worker): ``status.json`` in the job directory; when the
   job raised, its traceback in ``error.txt``. With ``keep_going`` (default) the failure is then
   recorded as the job's result instead of being re-raised, so that the other cells and the report
@@ -23,6 +24,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from spacemarl.report.collect import ERROR_FILE, MANIFEST, STATUS_FILE, cell_key, read_manifest
+from spacemarl.report.provenance import SITTINGS, sitting
 from spacemarl.utils.io import atomic_write_json, atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -54,7 +56,9 @@ class ReportCallback(Callback):
         known = [list(j) for j in man.get("jobs", [])]
         keyset = {cell_key(j) for j in known}
         known += [j for j in jobs if cell_key(j) not in keyset]
-        atomic_write_json(sweep_dir / MANIFEST, {"experiment": str(config.get("experiment", "")), "jobs": known})
+        sittings = list(man.get(SITTINGS, [])) + [sitting()]
+        atomic_write_json(sweep_dir / MANIFEST, {"experiment": str(config.get("experiment", "")), "jobs": known,
+                                                 SITTINGS: sittings})
 
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
         out = Path(str(config.hydra.runtime.output_dir))

@@ -1,6 +1,7 @@
 """Report unit tests on hand-built sweep directories: failed, incomplete and missing cells are
 shown as failed, a rerun cell appears, thesis values cover every printed cell, eqs 3.11-3.12."""
 import csv
+import os
 import json
 import math
 
@@ -151,3 +152,51 @@ def test_improvement_metrics_eqs_3_11_3_12():
                       hidden["agents"]["distance_m"], hidden["agents"]["actions"], [0.0, 0.0])
     with pytest.raises(ValueError, match="different scenarios"):
         improvement_per_scenario(other, sharing)
+
+
+def test_header_names_every_sitting_and_the_cells_wall_time(tmp_path):
+    """The report's provenance block: each sitting's command, commit and machine; wall time summed over the
+    finished cells; a sweep without sittings says so instead of inventing one."""
+    from spacemarl.report.provenance import git_commit, sitting
+    sweep = tmp_path / "sweep"
+    base = ["+experiment=table3_3", "budget=smoke"]
+    make_job(sweep, base + ["env.inclination_deg=0", "seed=0"], {**fe(1.0), "wall_time_s": 1800.0})
+    make_job(sweep, base + ["env.inclination_deg=0", "seed=1"], {**fe(2.0), "wall_time_s": 5400.0})
+    make_job(sweep, base + ["env.inclination_deg=28", "seed=0"], error="boom")
+    md = write_report(sweep)["markdown"]
+    assert "Provenance: not recorded" in md and "Wall time: 2.00 h summed over 2 finished cells (longest 1.50 h)" in md
+    first = sitting(["+experiment=table3_3", "budget=quick"])
+    second = {**sitting(["seed=1", "+experiment=table3_3"]), "commit": "abc123"}
+    assert first["command"] == "python -m spacemarl.run +experiment=table3_3 budget=quick"
+    assert first["commit"] == git_commit() and first["machine"].startswith(f"{os.cpu_count()} cores")
+    (sweep / "sweep_manifest.json").write_text(json.dumps({"experiment": "table3_3", "jobs": [],
+                                                           "sittings": [first, second]}))
+    md = write_report(sweep)["markdown"]
+    assert "Provenance: not recorded" not in md
+    assert f"Sitting 1 of 2: `{first['command']}`; commit `{first['commit']}`" in md
+    assert "Sitting 2 of 2: `python -m spacemarl.run seed=1 +experiment=table3_3`; commit `abc123`" in md
+
+
+def test_git_commit_of_a_checkout_and_outside_one(tmp_path):
+    import subprocess
+    from spacemarl.report.provenance import git_commit
+    assert git_commit(tmp_path) == "unknown"
+    run = lambda *a: subprocess.run(["git", *a], cwd=tmp_path, check=True, capture_output=True, text=True)  # noqa: E731
+    run("init", "-q")
+    (tmp_path / "f").write_text("1")
+    run("add", "f")
+    run("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "x")
+    head = run("rev-parse", "HEAD").stdout.strip()
+    assert git_commit(tmp_path) == head
+    (tmp_path / "f").write_text("2")
+    assert git_commit(tmp_path) == head + "-dirty"
+
+
+def test_publish_copies_the_report_files_only(tmp_path):
+    sweep = tmp_path / "sweep"
+    base = ["+experiment=table3_3", "budget=smoke"]
+    make_job(sweep, base + ["env.inclination_deg=0", "seed=0"], fe(10.0))
+    assert report_main([str(sweep), "--quiet", "--publish", str(tmp_path / "docs")]) == 0
+    dest = tmp_path / "docs" / "table3_3"
+    assert sorted(p.name for p in dest.iterdir()) == ["report.csv", "report.md", "report.png"]
+    assert (dest / "report.csv").read_bytes() == (sweep / "report.csv").read_bytes()
