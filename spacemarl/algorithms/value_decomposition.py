@@ -94,7 +94,13 @@ class ValueDecomposition(OffPolicyAlgorithm):
             return mixer(chosen.unsqueeze(-1)).squeeze(-1)
         return mixer(chosen.unsqueeze(-1), state).squeeze(-1)
 
-    def train_step(self, batch: TensorDict) -> dict[str, torch.Tensor]:
+    def agent_values(self, which: str, g: str, gd: TensorDict, is_init: torch.Tensor) -> torch.Tensor:
+        """Q_i [E, T, N, A] of group ``g`` over whole episodes, ``which`` = "online" or "target" (a hook:
+        CACOM's agents also return their messages)."""
+        return self.sequence_of(getattr(self, which)["q"][g], gd, is_init)
+
+    def td_loss(self, batch: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean squared TD error of Q_tot, Q_tot [E, T] detached) on a sampled batch (module docstring)."""
         a = self.a
         is_init = batch.get("is_init")
         continues, has_target = self.bootstrap_masks(batch)
@@ -102,10 +108,10 @@ class ValueDecomposition(OffPolicyAlgorithm):
         for g in self.groups:
             gd = batch.get(g)
             live = gd.get("valid") & gd.get("active")
-            q = self.sequence_of(self.online["q"][g], gd, is_init)  # [E, T, N, A]
+            q = self.agent_values("online", g, gd, is_init)  # [E, T, N, A]
             chosen.append(q.gather(-1, gd.get("action").unsqueeze(-1)).squeeze(-1) * live)
             with torch.no_grad():
-                q_tgt = self.sequence_of(self.target["q"][g], gd, is_init)
+                q_tgt = self.agent_values("target", g, gd, is_init)
                 best = (q if a.double_q else q_tgt).argmax(-1, keepdim=True)
                 nxt.append(self.next_step(q_tgt.gather(-1, best).squeeze(-1) * live))
             team_r = team_r + (self.rewards(gd, g) * gd.get("valid")).sum(-1)
@@ -115,6 +121,9 @@ class ValueDecomposition(OffPolicyAlgorithm):
         with torch.no_grad():
             q_next = self._mix(self.target["mixer"], torch.cat(nxt, -1), self.next_step(state))
             y = team_r + a.gamma * continues * q_next
-        loss = masked_mean((q_tot - y) ** 2, has_target)
+        return masked_mean((q_tot - y) ** 2, has_target), q_tot.detach()
+
+    def train_step(self, batch: TensorDict) -> dict[str, torch.Tensor]:
+        loss, q_tot = self.td_loss(batch)
         grad = self.optimize(loss, self.optimizer, list(self.online.parameters()), "TD")
-        return {"loss_td": loss.detach(), "q_tot": q_tot.detach().mean(), "grad_norm": grad}
+        return {"loss_td": loss.detach(), "q_tot": q_tot.mean(), "grad_norm": grad}
