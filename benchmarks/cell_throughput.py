@@ -1,0 +1,75 @@
+"""End-to-end env-steps/s of one table cell per method, and the wall time a whole cell would take.
+
+Each cell's run config is composed exactly as ``python -m spacemarl.run +experiment=<table> method=<m>
+<overrides>`` composes it (the method configs are the one source of the settings). After one warm-up
+iteration (for off-policy learners: their random warm-up episodes, no update), ``--iterations`` training
+iterations (collection + updates) are timed; the projected cell time is budget.total_frames / rate plus
+nothing else (evaluations and checkpoints are not counted, so a real cell takes somewhat longer).
+
+Usage: python benchmarks/cell_throughput.py --table table4_2 [--methods gcs maac ...] [--iterations 1]
+       [--threads 1] [--overrides env.n_agents=5 budget=quick ...]
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import torch
+import yaml
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from spacemarl.config import validate
+from spacemarl.run import CONF_DIR
+from spacemarl.training.experiment import Experiment
+
+
+def table_methods(table: str) -> list[str]:
+    """The methods a table's multirun sweeps (its conf/experiment/<table>.yaml)."""
+    with open(f"{CONF_DIR}/experiment/{table}.yaml") as f:
+        return str(yaml.safe_load(f)["hydra"]["sweeper"]["params"]["method"]).split(",")
+
+
+def cell_config(table: str, method: str, overrides: list[str], run_dir: str):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[f"+experiment={table}", f"method={method}", *overrides,
+                                                       f"run_dir={run_dir}", "logger.progress_bar=false"])
+    return validate(OmegaConf.to_object(cfg))
+
+
+def time_cell(cfg, iterations: int) -> dict:
+    """Warm-up iteration, then ``iterations`` timed ones; env steps/s and the projected cell wall time."""
+    exp = Experiment(cfg)
+    names = exp.env.metric_names
+    exp._iterate(names)  # warm-up (off-policy: random episodes, no update yet)
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        exp._iterate(names)
+    dt = time.perf_counter() - t0
+    rate = iterations * exp.frames_per_iter / dt
+    return {"rate": rate, "s_per_iter": dt / iterations, "frames_per_iter": exp.frames_per_iter,
+            "cell_min": cfg.budget.total_frames / rate / 60}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--table", required=True, help="e.g. table4_2, table4_3, fig3_3")
+    ap.add_argument("--methods", nargs="+", help="default: every method the table sweeps")
+    ap.add_argument("--iterations", type=int, default=1, help="timed iterations per method (after one warm-up)")
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (a table runs one job per core)")
+    ap.add_argument("--overrides", nargs="*", default=[], help="Hydra overrides of the cell, e.g. env.n_agents=5")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    methods = args.methods or table_methods(args.table)
+    print(f"{args.table} {' '.join(args.overrides)}: {args.threads} thread(s), {args.iterations} timed iteration(s)")
+    print(f"{'method':>20} {'frames/iter':>12} {'s/iter':>9} {'env-steps/s':>12} {'cell (min)':>11}")
+    for m in methods:
+        with tempfile.TemporaryDirectory() as d:
+            r = time_cell(cell_config(args.table, m, args.overrides, d), args.iterations)
+        print(f"{m:>20} {r['frames_per_iter']:>12} {r['s_per_iter']:>9.1f} {r['rate']:>12.0f} {r['cell_min']:>11.1f}",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
