@@ -268,8 +268,8 @@ CH4_ROWS = (("f_comm", _fe("comm_frequency"), "{:.2f}"), ("T", _fe("episode_frac
 CH4_NOTE = ("Chapter-4 metrics (SPEC 6/7): f_comm = comm_frequency (masked agent-agent edges over N(N-1) x steps), "
             "T = episode_fraction, #col = collisions_per_agent, S% = success_rate; the thesis reports no reward.")
 # Table 4.2's methods: each baseline issue adds one (method config, thesis row label) entry here.
-TABLE4_2_METHODS = (("asyncmappo", "asyncMAPPO"), ("maac", "MAAC"), ("transfqmix", "TransfQMix"), ("dgn", "DGN"),
-                    ("asynccomarl", "AsyncCoMARL"))
+TABLE4_2_METHODS = (("gcs", "GCS"), ("asyncmappo", "asyncMAPPO"), ("maac", "MAAC"), ("transfqmix", "TransfQMix"),
+                    ("cacom", "CACOM"), ("dgn", "DGN"), ("asynccomarl", "AsyncCoMARL"))  # the thesis's row order
 REWARD_ROWS = (("repeated", "Repeated"), ("piecewise", "Piecewise"), ("single", "Single"),
                ("single_active", "Single + Active"))
 

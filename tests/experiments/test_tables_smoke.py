@@ -261,3 +261,24 @@ def test_table4_3_rover_tower(tmp_path):
     assert cells["transfqmix"][:3] == ("async", "single", "graph")
     rows = {(r["row"], r["column"]) for r in report_rows(sweep)}
     assert ("AsyncCoMARL", "S%") in rows and not any(c == "#col" for _, c in rows)
+
+
+@pytest.mark.parametrize("table", ["table4_2", "table4_3"])
+def test_chapter4_tables_sweep_every_reported_method_and_each_composes(table):
+    """The sweep's method list is the report's (same methods, same order), and every method composes a
+    valid run config of the table (no training: the smoke runs above train a few of them)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from spacemarl.config import RunConfig, validate
+    from spacemarl.report.tables import TABLE4_2_METHODS, TABLE4_3_METHODS
+    from spacemarl.run import CONF_DIR
+    reported = [m for m, _ in (TABLE4_2_METHODS if table == "table4_2" else TABLE4_3_METHODS)]
+    swept = yaml.safe_load((ROOT / "spacemarl" / "conf" / "experiment" / f"{table}.yaml").read_text())
+    assert swept["hydra"]["sweeper"]["params"]["method"].split(",") == reported
+    for m in reported:
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            cfg = compose(config_name="config", overrides=[f"+experiment={table}", f"method={m}", "budget=quick"])
+        obj = validate(OmegaConf.to_object(cfg))
+        assert isinstance(obj, RunConfig) and obj.experiment == table
+        assert obj.algorithm.name == m.removesuffix("_rover"), m

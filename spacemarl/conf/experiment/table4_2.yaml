@@ -14,5 +14,5 @@ experiment: table4_2
 hydra:
   sweeper:
     params:
-      method: asyncmappo,maac,transfqmix,dgn,asynccomarl
+      method: gcs,asyncmappo,maac,transfqmix,cacom,dgn,asynccomarl
       env.n_agents: 3,5,7,10
