@@ -172,17 +172,17 @@ class DenseGATLayer(nn.Module):
     def forward(self, x: Tensor, allowed: Tensor, gen: Optional[torch.Generator]) -> Tensor:
         """x [M, N, in], allowed [M, N, N] bool (row i: whom i attends to; the diagonal must be set)."""
         m, n, _ = x.shape
-        h = self.lin(x).view(m, n, self.heads, self.out_dim)
-        a_src = (h * self.att_src).sum(-1)  # [M, N, heads]
-        a_dst = (h * self.att_dst).sum(-1)
-        e = F.leaky_relu(a_dst.unsqueeze(2) + a_src.unsqueeze(1), 0.2)  # [M, i, j, heads]
-        e = e.masked_fill(~allowed.unsqueeze(-1), -math.inf)
-        alpha = torch.softmax(e, 2)
+        h = self.lin(x).view(m, n, self.heads, self.out_dim).transpose(1, 2)  # [M, heads, N, F]
+        a_src = (h * self.att_src.unsqueeze(1)).sum(-1)  # [M, heads, N]
+        a_dst = (h * self.att_dst.unsqueeze(1)).sum(-1)
+        e = F.leaky_relu(a_dst.unsqueeze(-1) + a_src.unsqueeze(-2), 0.2)  # [M, heads, i, j]
+        e = e.masked_fill(~allowed.unsqueeze(1), -math.inf)
+        alpha = torch.softmax(e, -1)
         if self.training and self.dropout > 0:
             keep = torch.rand(alpha.shape, generator=gen, device=alpha.device) >= self.dropout
             alpha = alpha * keep / (1 - self.dropout)
-        out = torch.einsum("mijh,mjhf->mihf", alpha, h)
-        out = out.reshape(m, n, -1) if self.concat else out.mean(2)
+        out = alpha @ h  # [M, heads, N, F]
+        out = out.transpose(1, 2).reshape(m, n, -1) if self.concat else out.mean(1)
         return out + self.bias
 
 
