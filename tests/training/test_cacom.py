@@ -225,8 +225,15 @@ def test_gate_labels_prune_a_link_that_does_not_raise_the_receivers_value():
 # ---------------------------------------------------------------- runs
 @pytest.mark.slow
 def test_cacom_learns_the_toy(tmp_path):
-    """One agent, ground dynamics, 150 m goal radius (the learner tests' toy), graph information; the
-    original's settings except the toy's budget (see TOY_* below). Measured: see TOY_CURVE."""
+    """One agent, ground dynamics, 150 m goal radius (the learner tests' toy), graph information, the
+    observation as method=cacom's segments (own state 1x4, goal offset 1x2); the original's settings except
+    the toy's budget: a 10k-step epsilon anneal, one gradient step per 2 collected episodes and a target
+    copy every 25 gradient steps (50 episodes; cacom.yaml: 200 with a step per episode). Measured greedy
+    success (seed 0, 100 episodes): 0.13 / 0.28 / 0.80 / 0.61 / 0.92 / 0.88 / 0.93 / 0.92 / 0.96 / 0.99 /
+    1.00 at 3.2k / 6.4k / 9.6k / 12.8k / 16k / 19.2k / 22.4k / 25.6k / 28.8k / 32k / 35.2k frames (146 s
+    with those evaluations on one core of the loaded 2-core machine). Tried first: a step per 4 episodes
+    with cacom.yaml's 200-step target copy, one observation segment: 0.14 at 40k; with 1x4,1x2 and a copy
+    every 25 steps: 0.70 at 40k (raw rewards), 0.52 with standardised rewards."""
     algo = CACOMConfig(**TOY_ALGO)
     cfg = validate(RunConfig(env=EnvConfig(info_mode="graph", **TOY), algorithm=algo, model=ModelConfig(name="mlp"),
                              run_dir=str(tmp_path),
@@ -239,8 +246,9 @@ def test_cacom_learns_the_toy(tmp_path):
     assert ev["success_rate"] >= 0.8, ev
 
 
-TOY_ALGO = dict(epsilon_anneal_frames=10_000, train_interval_episodes=4)
-TOY_FRAMES = 40_000
+TOY_ALGO = dict(epsilon_anneal_frames=10_000, train_interval_episodes=2, hard_update_interval_episodes=25,
+                obs_segments="1x4,1x2")
+TOY_FRAMES = 28_800
 
 
 @pytest.mark.parametrize("env", ["sync", "async"])
