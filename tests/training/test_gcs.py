@@ -297,6 +297,9 @@ def test_smoke(tmp_path, env):
     else:
         assert pairs == 1.0
     assert set(load_checkpoint(tmp_path)["algorithm"]["rng"]) == {"sample", "minibatch", "dropout"}
+    from spacemarl.evaluate import main as evaluate_main  # the saved greedy policy (policy_from_state)
+    again = evaluate_main([f"checkpoint={tmp_path}", "episodes=4"])
+    assert again["reward"] == pytest.approx(ev["reward"], rel=1e-6)
 
 
 def test_resume_continues_exactly(tmp_path):
