@@ -279,7 +279,7 @@ def test_nan_loss_is_a_clear_error(tmp_path):
     from spacemarl.training.ppo_update import TrainingError
     cfg = make_cfg(tmp_path)
     cfg = replace(cfg, env=replace(cfg.env, goal_bonus=math.inf, goal_radius_km=5.0))
-    with pytest.raises(TrainingError, match="non-finite"):
+    with pytest.raises(TrainingError, match="non-finite TD loss"):
         train(cfg)
 
 
