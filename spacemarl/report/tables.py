@@ -290,7 +290,10 @@ def _table4_2() -> Table:
     entries = [Entry(f"N = {n} | {ml}", label, {"x": {"method": m, "env.n_agents": n}}, v, fmt)
                for n in (3, 5, 7, 10) for m, ml in TABLE4_2_METHODS for label, v, fmt in CH4_ROWS]
     return Table("table4_2", "Table 4.2: the asynchronous methods on Cooperative Navigation, N = 3, 5, 7, 10", entries,
-                 [CH4_NOTE])
+                 [CH4_NOTE, "f_comm is the env's graph for every method. GCS and CACOM also send their own messages, "
+                            "logged per update in each cell's metrics.csv: GCS loss/dag_edge_fraction (action messages "
+                            "the DAG passes) and loss/generator_pair_fraction (pairs its generator reads, the thesis's "
+                            "1.0), CACOM loss/comm_frequency (links its gate keeps)."])
 
 
 TABLE4_3_METHODS = (("maac_rover", "MAAC"), ("asyncmappo_rover", "asyncMAPPO"), ("transfqmix_rover", "TransfQMix"),
