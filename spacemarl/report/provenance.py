@@ -43,7 +43,10 @@ def sitting(argv: list[str] | None = None) -> dict:
 
 
 def format_hours(seconds: float) -> str:
-    return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
+    """'1.50 h', '12.3 min' or '42 s'."""
+    if seconds >= 3600:
+        return f"{seconds / 3600:.2f} h"
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
 def header_lines(sittings: list[dict], cell_wall_times: list[float]) -> list[str]:
