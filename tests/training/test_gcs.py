@@ -22,7 +22,8 @@ from spacemarl.training.experiment import Experiment
 from spacemarl.training.ppo_update import TrainingError
 from spacemarl.training.rollout import collect
 from spacemarl.training.train import train
-from tests.training.test_training import _rows, assert_same_state
+from tests.training.test_offpolicy import check_resume_is_exact
+from tests.training.test_training import _rows
 
 MODEL = ModelConfig(name="mlp", feature_normalization=True)  # method=gcs's model (Table B.1)
 ASYNC = AsyncEnvConfig(n_agents=3, info_mode="global", episode_length=25)
@@ -306,14 +307,7 @@ def test_resume_continues_exactly(tmp_path):
     """Networks (generator included), optimiser, normaliser and the three generators bit-identical after a
     resume, and identical log rows."""
     full = make_cfg(tmp_path / "full", total_frames=4 * 8 * 25, eval_every=2, checkpoint_every=2)
-    train(full)
-    part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, total_frames=2 * 8 * 25))
-    train(part)
-    train(replace(part, resume=True, budget=full.budget))
-    a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "part")
-    assert a["counters"]["iteration"] == b["counters"]["iteration"] == 4
-    assert_same_state(a["algorithm"], b["algorithm"])
-    assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
+    check_resume_is_exact(tmp_path, full, 2 * 8 * 25, min_updates=None)
 
 
 def test_nan_loss_is_a_clear_error(tmp_path):

@@ -88,16 +88,18 @@ def test_smoke_three_agents(tmp_path, name):
     assert "loss/loss_td" in rows[-1] and math.isfinite(float(rows[-1]["loss/loss_td"]))
 
 
-def check_resume_is_exact(tmp_path, full, half_frames: int, min_updates: int = 0) -> None:
+def check_resume_is_exact(tmp_path, full, half_frames: int, min_updates: int | None = 0) -> None:
     """Train ``full`` (4 iterations), and separately its first half then a resume: the checkpoints'
-    algorithm state (networks, targets, optimisers, replay buffer, generators) and the log rows agree bitwise."""
+    algorithm state (networks, targets, optimisers, replay buffer, generators) and the log rows agree bitwise.
+    ``min_updates``: the off-policy learners' gradient-step count must exceed it (None: no such counter)."""
     train(full)
     part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, total_frames=half_frames))
     train(part)
     train(replace(part, resume=True, budget=full.budget))
     a, b = load_checkpoint(full.run_dir), load_checkpoint(tmp_path / "part")
     assert a["counters"]["iteration"] == b["counters"]["iteration"] == 4
-    assert a["algorithm"]["counters"]["updates"] > min_updates
+    if min_updates is not None:
+        assert a["algorithm"]["counters"]["updates"] > min_updates
     assert_same_state(a["algorithm"], b["algorithm"])
     assert _rows(Path(full.run_dir) / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
 
@@ -111,12 +113,15 @@ def test_resume_continues_exactly(tmp_path, name):
 
 @pytest.mark.parametrize("name", LEARNERS)
 def test_nan_loss_is_a_clear_error(tmp_path, name):
-    from spacemarl.training.ppo_update import TrainingError
     cfg = make_cfg(tmp_path, name)
-    cfg = replace(cfg, env=replace(cfg.env, goal_bonus=math.inf, goal_radius_km=5.0),
-                  algorithm=replace(cfg.algorithm, reward_normalization=False))
-    with pytest.raises(TrainingError, match="non-finite"):
-        train(cfg)
+    check_nan_loss_is_a_clear_error(replace(cfg, algorithm=replace(cfg.algorithm, reward_normalization=False)))
+
+
+def check_nan_loss_is_a_clear_error(cfg, match: str = "non-finite") -> None:
+    """An infinite goal bonus makes the loss non-finite: training stops with a TrainingError naming it."""
+    from spacemarl.training.ppo_update import TrainingError
+    with pytest.raises(TrainingError, match=match):
+        train(replace(cfg, env=replace(cfg.env, goal_bonus=math.inf, goal_radius_km=5.0)))
 
 
 def test_epsilon_schedule_is_linear_in_env_steps():

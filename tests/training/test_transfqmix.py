@@ -13,7 +13,7 @@ from spacemarl.envs import AsyncEnvConfig, EnvConfig
 from spacemarl.errors import ConfigError
 from spacemarl.training.td_lambda import lambda_returns
 from spacemarl.training.train import train
-from tests.training.test_offpolicy import TOY, check_resume_is_exact
+from tests.training.test_offpolicy import TOY, check_nan_loss_is_a_clear_error, check_resume_is_exact
 from tests.training.test_training import _rows
 
 
@@ -174,11 +174,7 @@ def test_resume_continues_exactly(tmp_path):
 
 
 def test_nan_loss_is_a_clear_error(tmp_path):
-    from spacemarl.training.ppo_update import TrainingError
-    cfg = make_cfg(tmp_path)
-    cfg = replace(cfg, env=replace(cfg.env, goal_bonus=math.inf, goal_radius_km=5.0))
-    with pytest.raises(TrainingError, match="non-finite"):
-        train(cfg)
+    check_nan_loss_is_a_clear_error(make_cfg(tmp_path))
 
 
 def test_bad_settings_are_clear_errors(tmp_path):
