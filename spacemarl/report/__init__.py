@@ -360,10 +360,9 @@ REPORT_FILES = ("report.md", "report.csv", "report.png")
 def publish(report: dict, dest_root: str | Path) -> Path:
     """Copy the report files of ``report`` (what :func:`write_report` returned; not the run directories)
     into ``dest_root/<table>/``, each file atomically; returns that folder (e.g. docs/results/table3_3)."""
-    out = report
-    dest = Path(dest_root) / out["table"]
+    dest = Path(dest_root) / report["table"]
     for name in REPORT_FILES:
-        src = Path(out["report"]).parent / name
+        src = Path(report["report"]).parent / name
         if src.exists():
             data = src.read_bytes()
             atomic_write(dest / name, lambda tmp, data=data: Path(tmp).write_bytes(data), suffix=src.suffix)
