@@ -155,7 +155,7 @@ class DGN(OffPolicyAlgorithm):
                 # bootstrap from the agent's next decision (t + 1 in a synchronous env), one gamma per decision
                 q_next, has_next, has_target = at_next_decision(q_tgt.gather(-1, best).squeeze(-1), live, batch,
                                                                 gd.get("valid"))
-                y = self.rewards(gd, g) + a.gamma * has_next.to(q_next.dtype) * q_next
+                y = self.decision_rewards(gd, g) + a.gamma * has_next.to(q_next.dtype) * q_next
             td_terms.append(masked_mean((chosen - y) ** 2, live & has_target))
             if a.relation_coeff > 0:
                 pairs = ~done  # steps with a next step in the same episode

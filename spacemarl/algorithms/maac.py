@@ -13,6 +13,9 @@ Updates, every ``steps_per_update`` collected env steps ``num_updates`` gradient
 ``batch_transitions`` transitions: every step of ceil(batch / T) sampled whole episodes (MAAC draws
 transitions uniformly: the same count, correlated within an episode; the networks being feed-forward,
 only the next live step of each agent is needed beside the current one):
+  rewards  r_i(t): the standardised reward (``reward_normalization``, MAAC's buffer ``norm_rews``) over the
+           rewards agents receive: in an async env only at decisions, or, with rewards between decisions
+           (``between_decisions=accumulate``), those too, added to the earlier decision (the semi-MDP reward).
   critic   y_i(t) = r_i(t) + gamma Q^target_i(t', a'(t')) - log pi^target_i(a'_i(t')) / reward_scale, a'
            sampled from the target actors (attention_sac.py ``update_critic``: the entropy term is not
            discounted), t' = agent i's next live step (t + 1 in a sync env; the next decision in an async
@@ -149,6 +152,7 @@ class MAAC(OffPolicyAlgorithm):
         super().__init__(cfg, env, device)
         a = self.a
         self.horizon = int(env.steps_per_episode)
+        self.last_entropy: dict[str, Tensor] = {}  # each actor's policy entropy in the last actor loss
         self.buffer = EpisodeReplay(math.ceil(a.buffer_transitions / self.horizon),
                                     math.ceil(a.batch_transitions / self.horizon), seed=cfg.seed + 3, device=device)
 
@@ -230,7 +234,7 @@ class MAAC(OffPolicyAlgorithm):
         # MAAC: y = r + gamma Q'(t') - log pi'(a'(t')) / reward_scale, the entropy term undiscounted
         future, has_next, has_target = at_next_decision(a.gamma * q_next - logp_next / a.reward_scale, alive, batch,
                                                         valid)
-        r = torch.cat([self.rewards(batch.get(g), g) for g in self.groups], -1)
+        r = torch.cat([self.decision_rewards(batch.get(g), g) for g in self.groups], -1)
         return r + has_next.to(r.dtype) * future, has_target
 
     def critic_loss(self, batch: TensorDict) -> tuple[Tensor, dict[str, Tensor]]:
@@ -260,6 +264,7 @@ class MAAC(OffPolicyAlgorithm):
             logp_a = logp.gather(-1, idx[g].unsqueeze(-1)).squeeze(-1)
             pg = logp_a * (logp_a / a.reward_scale - (q - baseline)).detach()
             losses[g] = masked_mean(pg, live[g]) + a.policy_reg * masked_mean((logits[g] ** 2).mean(-1), live[g])
+            self.last_entropy[g] = masked_mean(-(logp.exp() * logp).sum(-1), live[g]).detach()
         return losses
 
     def train_step(self, batch: TensorDict) -> dict[str, Tensor]:
@@ -271,4 +276,5 @@ class MAAC(OffPolicyAlgorithm):
             self.optimize(loss_g, self.actor_optimizers[g], list(self.online["actor"][g].parameters()), f"actor ({g})",
                           self.a.policy_max_grad_norm)
         stats["loss_actor"] = torch.stack([v.detach() for v in actor_losses.values()]).mean()
+        stats["entropy"] = torch.stack(list(self.last_entropy.values())).mean()  # nats, over live agent-steps
         return stats

@@ -186,6 +186,8 @@ class OffPolicyAlgorithm(Algorithm):
         self.n_agents = {g: env.observation_spec[g, "observation"].shape[-2] for g in self.groups}
         self.obs_dims = {g: env.observation_spec[g, "observation"].shape[-1] for g in self.groups}
         self.n_worlds = env.batch_size[0]
+        # async env (SPEC 7, between_decisions=accumulate): rewards between decisions go to the earlier one
+        self.rewards_between_decisions = bool(getattr(env, "rewards_between_decisions", False))
         self.online = nn.ModuleDict()
         self.build(env)
         self.online.to(device)
@@ -253,13 +255,36 @@ class OffPolicyAlgorithm(Algorithm):
         optimizer.step()
         return norm.detach()
 
+    def received(self, gd: TensorDictBase) -> torch.Tensor:
+        """[E, T, N]: where an agent receives a reward. Every valid step of a synchronous env; in an async
+        env only its decisions (``valid & active``), unless the env gives rewards between decisions
+        (``rewards_between_decisions``: every valid step, carried to the earlier decision)."""
+        valid = gd.get("valid")
+        return valid if self.rewards_between_decisions else valid & gd.get("active")
+
     def rewards(self, gd: TensorDictBase, g: str) -> torch.Tensor:
-        """Per-agent rewards [E, T, N] of a sampled batch, standardised by the buffer's moments (A.2)."""
+        """Per-agent rewards [E, T, N] of a sampled batch, standardised by the buffer's moments over the
+        received rewards (A.2), and 0 where none is received (a standardised 0 would be a reward)."""
         r = gd.get("reward").squeeze(-1)
         if self.a.reward_normalization:
             mean, std = self.buffer.reward_moments(g)
             r = (r - mean) / (std + 1e-6)
-        return r
+        return torch.where(self.received(gd), r, torch.zeros_like(r))
+
+    def decision_rewards(self, gd: TensorDictBase, g: str) -> torch.Tensor:
+        """Per-agent rewards [E, T, N] of each decision, for learners that bootstrap from an agent's next
+        decision (:func:`at_next_decision`): :meth:`rewards`, plus, when the env gives rewards between
+        decisions, those received after a decision and before the agent's next one, undiscounted (the
+        semi-MDP reward, as MAPPO's ``masked_gae`` carry). Rewards before an agent's first decision
+        belong to none. In a synchronous env this is :meth:`rewards`."""
+        r = self.rewards(gd, g)
+        if not self.rewards_between_decisions:
+            return r
+        live = gd.get("valid") & gd.get("active")
+        between = torch.where(live, torch.zeros_like(r), r).cumsum(1)  # C[t]: carried rewards up to t
+        last = (next_live_index(live) - 1).clamp(max=r.shape[1] - 1)  # the step before the next decision
+        carried = between.gather(1, last) - between  # sum over (t, next decision)
+        return torch.where(live, r + carried, torch.zeros_like(r))
 
     @staticmethod
     def bootstrap_masks(batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -316,7 +341,7 @@ class OffPolicyAlgorithm(Algorithm):
     def update(self, data: TensorDict) -> dict[str, float]:
         b, t = data.batch_size
         keep = [(g, k) for g in self.groups for k in (*self.stored_obs_keys, "action", "reward", "valid", "active")]
-        self.buffer.extend(data.select(*keep, "is_init", "done", "terminated"), self.groups)
+        self.buffer.extend(data.select(*keep, "is_init", "done", "terminated"), self.groups, self.received)
         self.episodes += b
         self.frames += b * t
         stats: dict[str, float] = {"epsilon": 1.0 if self._collecting_randomly else epsilon_at(self.a, self.frames - b * t),

@@ -7,7 +7,7 @@ generator; the oldest episodes are overwritten first (round-robin writer).
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict
@@ -27,20 +27,24 @@ class EpisodeReplay:
     def __len__(self) -> int:
         return len(self.buffer)
 
-    def extend(self, episodes: TensorDict, groups: list[str]) -> None:
-        """Add the episodes [B, T] and refresh the per-group reward moments over the buffer's contents."""
+    def extend(self, episodes: TensorDict, groups: list[str],
+               received: Callable[[TensorDict], torch.Tensor] | None = None) -> None:
+        """Add the episodes [B, T] and refresh the per-group reward moments over the buffer's contents:
+        over the entries where ``received(group data)`` [E, T, N] is true (default: ``valid``), the
+        rewards the learner trains on (an async env's agent receives none between its decisions)."""
         self.buffer.extend(episodes)
         stored = self.buffer.storage[: len(self.buffer)]  # a view: no copy of the stored observations
         for g in groups:
             gd = stored.get(g)
-            r = gd.get("reward").squeeze(-1)[gd.get("valid")]
-            self._reward_moments[g] = (r.mean(), r.std() if r.numel() > 1 else torch.ones((), dtype=r.dtype))
+            r = gd.get("reward").squeeze(-1)[gd.get("valid") if received is None else received(gd)]
+            mean = r.mean() if r.numel() else torch.zeros((), dtype=r.dtype)
+            self._reward_moments[g] = (mean, r.std() if r.numel() > 1 else torch.ones((), dtype=r.dtype))
 
     def sample(self) -> TensorDict:
         return self.buffer.sample()
 
     def reward_moments(self, group: str) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mean, std) of the valid per-agent rewards of ``group`` held in the buffer (marlbenchmark's normaliser)."""
+        """(mean, std) of the received per-agent rewards of ``group`` held in the buffer (marlbenchmark's normaliser)."""
         return self._reward_moments[group]
 
     def state_dict(self) -> dict[str, Any]:
