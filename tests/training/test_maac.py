@@ -52,6 +52,22 @@ def test_learner_learns_the_toy(tmp_path):
     assert ev["success_rate"] >= 0.8, ev
 
 
+@pytest.mark.slow
+def test_learner_learns_the_toy_in_the_async_env(tmp_path):
+    """The same toy behind the async wrapper (intervals mu <= 3, 50 steps, arena unscaled): MAAC's async path
+    (live masks, targets at the next decision, rewards at decisions) learns. Measured greedy success (seed
+    0): 0.10 at 8k frames, 0.61 at 16k, 0.87 at 24k, 1.00 at 32k; random 0.09. It does not tell the next
+    decision from the next step (bootstrapping from t + 1 also learns it); the loop tests check that."""
+    env = AsyncEnvConfig(info_mode="local", dynamics="ground", n_agents=1, n_obstacles=0, goal_radius_km=0.15,
+                         episode_length=50, mu_max=3, scale_arena=False)
+    cfg = make_cfg(tmp_path, env, {"buffer_transitions": 1_000_000, "batch_transitions": 1024},
+                   num_envs=32, total_frames=32_000, eval_every=1000, checkpoint_every=1000, eval_episodes=100)
+    ev = train(cfg)["final_eval"]
+    rnd = train(replace(cfg, algorithm=RandomConfig(), model=ModelConfig(name="mlp"), run_dir=str(tmp_path / "r")))
+    assert rnd["final_eval"]["success_rate"] < 0.3
+    assert ev["success_rate"] >= 0.8, ev
+
+
 @pytest.mark.parametrize("env", [EnvConfig(n_agents=3, info_mode="local"),
                                  AsyncEnvConfig(n_agents=3, info_mode="local", episode_length=25),
                                  RoverTowerConfig(mode="async", n_pairs=2, episode_length=25)],
