@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import hydra
@@ -47,7 +48,10 @@ def dispatch(cfg: RunConfig) -> dict:
         if fn is None:
             valid = [k for k in dir(experiments) if k.startswith(("table", "fig"))]
             raise ConfigError(f"entry={cfg.entry!r} is not a game experiment; valid: {', '.join(valid)}")
+        from spacemarl.report import game_report
+        start = time.perf_counter()
         print(fn(Path(cfg.run_dir)))
+        print(f"report: {game_report.write(cfg.run_dir, name, time.perf_counter() - start)}")
         return {}
     if cfg.entry == "report.table3_1":
         from spacemarl.report import table3_1

@@ -4,18 +4,28 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from spacemarl.report import TABLES, publish, write_report
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m spacemarl.report", description=__doc__)
-    ap.add_argument("sweep_dir", help="a multirun directory, e.g. multirun/table3_3/2025-01-01_12-00-00")
+    ap.add_argument("sweep_dir", help="a multirun directory, e.g. multirun/table3_3/2025-01-01_12-00-00, or the "
+                    "run directory of a chapter-5 game table")
     ap.add_argument("--table", choices=sorted(TABLES), help="which table (default: read from the sweep)")
     ap.add_argument("--quiet", action="store_true", help="do not print the report")
     ap.add_argument("--publish", metavar="DIR", help="also copy the report files to DIR/<table>/ "
                     "(e.g. docs/results)")
     args = ap.parse_args(argv)
+    from spacemarl.report import game_report
+    game = game_report.read(args.sweep_dir)
+    if game is not None:  # a chapter-5 run directory: its report is written by the run itself
+        if args.publish:
+            print(f"published: {publish(game, args.publish)}", file=sys.stderr)
+        if not args.quiet:
+            print(Path(game["report"]).read_text())
+        return 0
     try:
         out = write_report(args.sweep_dir, args.table)
         if args.publish:

@@ -3,16 +3,21 @@ and a config that still exist, names the thesis's value for each cell where the 
 says how it was produced (command, commit, machine, wall time). A renamed table, row, column or metric
 fails here, not silently on the results page."""
 import csv
+import json
 from pathlib import Path
 
 import pytest
 
 from spacemarl.report import REPORT_FILES, TABLES, thesis_values
+from spacemarl.report.game_report import GAME_TABLES
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs" / "results"
 EXPERIMENTS = ROOT / "spacemarl" / "conf" / "experiment"
-PUBLISHED = sorted(p.parent for p in RESULTS.glob("*/report.csv"))
+FOLDERS = sorted(p.parent for p in RESULTS.glob("*/report.csv"))
+PUBLISHED = [p for p in FOLDERS if p.name not in GAME_TABLES]  # the training tables (spacemarl.report)
+GAME = [p for p in FOLDERS if p.name in GAME_TABLES]  # chapter 5 (spacemarl.report.game_report)
+GAME_THESIS = ROOT / "spacemarl" / "game" / "thesis_values.json"
 
 
 def test_results_are_published():
@@ -40,6 +45,41 @@ def test_a_published_report_matches_its_table_and_the_thesis(folder):
         assert r["status"] in ("ok", "partial", "failed", "not run"), r
         if r["status"] in ("ok", "partial"):
             assert float(r["ours_mean"]) == float(r["ours_mean"]), r  # a number, not nan
+    check_provenance(folder)
+
+
+def check_provenance(folder: Path) -> None:
     md = (folder / "report.md").read_text()
     assert "Sitting" in md and "commit `" in md and "cores" in md and "Wall time:" in md, \
         f"{folder}/report.md does not say how it was produced"
+
+
+def _game_thesis_columns(table: str) -> dict[str, list[str]]:
+    """The thesis's values a game table's CSV must print, by CSV column, in row order."""
+    t = json.loads(GAME_THESIS.read_text())
+    if table == "table5_3":
+        return {"F/G": [f"{r[0]:g}" for r in t[table]["rows"]], "thesis %": [str(r[1]) for r in t[table]["rows"]]}
+    if table == "table5_8":
+        return {"n": [str(r[0]) for r in t[table]["rows"]], "thesis": [r[2] for r in t[table]["rows"]]}
+    if table == "table5_6":
+        rows = t[table]["rows"]
+        return {"thesis time": [r[0] for r in rows], "thesis dT": [r[1] for r in rows],
+                "thesis true (km)": [str(r[2]) for r in rows], "thesis EKF (km)": [str(r[3]) for r in rows],
+                "thesis error %": [str(r[1]) for r in t["table5_7"]["rows"]]}
+    return {}  # fig5_1: the thesis prints a figure, no values
+
+
+@pytest.mark.parametrize("folder", GAME, ids=[p.name for p in GAME])
+def test_a_published_game_report_prints_the_thesis_values(folder):
+    table = folder.name
+    assert (EXPERIMENTS / f"{table}.yaml").exists(), f"{folder}: conf/experiment/{table}.yaml is gone"
+    assert (folder / "report.md").exists()
+    if table == "fig5_1":
+        assert (folder / "report.png").read_bytes()[:4] == b"\x89PNG"
+    with open(folder / "report.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows, f"{folder}/report.csv has no rows"
+    for column, want in _game_thesis_columns(table).items():
+        assert column in rows[0], f"{folder}: no column {column!r}; columns: {list(rows[0])}"
+        assert [r[column] for r in rows[:len(want)]] == want, f"{folder}: {column}"
+    check_provenance(folder)

@@ -109,3 +109,21 @@ def test_cli(tmp_path):
     out = subprocess.run([sys.executable, "-m", "spacemarl.game.experiments", "table5_3",
                           "--out", str(tmp_path)], capture_output=True, text=True, check=True)
     assert "Table 5.3" in out.stdout and (tmp_path / "table5_3.md").exists()
+
+
+def test_a_game_table_report_has_its_provenance_and_publishes(tmp_path):
+    from spacemarl.report.__main__ import main as report_main
+    from spacemarl.report.game_report import write
+
+    run = tmp_path / "run"
+    text = experiments.table5_3(run)
+    md = write(run, "table5_3", 75.0, ["+experiment=table5_3"]).read_text()
+    assert md.startswith("# Table 5.3") and text in md
+    assert "Sitting: `python -m spacemarl.run +experiment=table5_3`" in md and "commit `" in md and "cores" in md
+    assert "Wall time: 1.2 min." in md
+    assert (run / "report.csv").read_text() == (run / "table5_3.csv").read_text()
+    assert report_main([str(run), "--publish", str(tmp_path / "docs"), "--quiet"]) == 0
+    assert (tmp_path / "docs" / "table5_3" / "report.md").read_text() == md
+    assert not (tmp_path / "docs" / "table5_3" / "report.png").exists()  # table 5.3 has no figure
+    with pytest.raises(ValueError, match="'table5_9' is not a game table; valid: table5_3"):
+        write(run, "table5_9", 1.0)

@@ -1,0 +1,54 @@
+"""Reports of the chapter-5 game experiments (``+experiment=table5_3 | table5_6 | table5_8 | fig5_1``):
+the experiment's own table (``<name>.md`` / ``.csv`` / ``.png``) behind the provenance header of the
+training tables (the command, the commit, the machine, the wall time), as ``report.md``, ``report.csv``
+and ``report.png`` in the run directory, so that ``python -m spacemarl.report <run_dir> --publish
+docs/results`` publishes them as it does the training tables (issue 17).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from spacemarl.report.provenance import format_hours, sitting
+from spacemarl.utils.io import atomic_write
+
+GAME_TABLES = {"table5_3": "Table 5.3: one-shot game, the mixed equilibrium against F/G",
+               "table5_6": "Tables 5.6-5.7: EKF tracking by the Haystack radar",
+               "table5_8": "Table 5.8: repeated game, the recommended strategies",
+               "fig5_1": "Figure 5.1: the one-shot equilibrium over G, H and theta"}
+MARKER = "game_report.json"  # names the game table of a run directory
+
+
+def _write(path: Path, data: bytes) -> None:
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(data), suffix=path.suffix)
+
+
+def write(run_dir: str | Path, name: str, wall_s: float, argv: list[str] | None = None) -> Path:
+    """Wrap the outputs ``name`` wrote into ``run_dir`` as report.md / .csv / .png with the provenance
+    header of this process (``argv``: its command line); returns report.md's path."""
+    if name not in GAME_TABLES:
+        raise ValueError(f"{name!r} is not a game table; valid: {', '.join(GAME_TABLES)}")
+    run_dir = Path(run_dir)
+    s = sitting(argv)
+    s["started"] = time.strftime("%Y-%m-%d %H:%M:%S %Z", time.localtime(time.time() - wall_s))
+    header = [f"# {GAME_TABLES[name]}", "",
+              f"Sitting: `{s['command']}`; commit `{s['commit']}`; machine {s['machine']}; started {s['started']}.  ",
+              f"Wall time: {format_hours(wall_s)}.", ""]
+    body = (run_dir / f"{name}.md").read_text()
+    _write(run_dir / "report.md", ("\n".join(header) + "\n" + body).encode())
+    for ext in ("csv", "png"):
+        src = run_dir / f"{name}.{ext}"
+        if src.exists():
+            _write(run_dir / f"report.{ext}", src.read_bytes())
+    _write(run_dir / MARKER, json.dumps({"table": name, "wall_s": wall_s}).encode())
+    return run_dir / "report.md"
+
+
+def read(run_dir: str | Path) -> dict | None:
+    """``{"table", "report"}`` of a game run directory (what :func:`spacemarl.report.publish` takes), or
+    None when ``run_dir`` is not one."""
+    marker = Path(run_dir) / MARKER
+    if not marker.exists():
+        return None
+    return {"table": json.loads(marker.read_text())["table"], "report": str(Path(run_dir) / "report.md")}
