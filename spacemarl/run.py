@@ -44,11 +44,11 @@ def dispatch(cfg: RunConfig) -> dict:
     if cfg.entry.startswith("game."):
         from spacemarl.game import experiments
         name = cfg.entry.split(".", 1)[1]
-        fn = getattr(experiments, name, None)
-        if fn is None:
-            valid = [k for k in dir(experiments) if k.startswith(("table", "fig"))]
-            raise ConfigError(f"entry={cfg.entry!r} is not a game experiment; valid: {', '.join(valid)}")
         from spacemarl.report import game_report
+        fn = experiments.EXPERIMENTS.get(name) if name in game_report.GAME_TABLES else None
+        if fn is None:
+            valid = [f"game.{k}" for k in experiments.EXPERIMENTS if k in game_report.GAME_TABLES]
+            raise ConfigError(f"entry={cfg.entry!r} is not a game experiment; valid: {', '.join(valid)}")
         start = time.perf_counter()
         print(fn(Path(cfg.run_dir)))
         print(f"report: {game_report.write(cfg.run_dir, name, time.perf_counter() - start)}")

@@ -117,6 +117,7 @@ class DGN(OffPolicyAlgorithm):
     """One DGN Q-network per agent group (agents of a group share it), one Adam."""
 
     stored_obs_keys = ("observation", "edge_mask")
+    bootstraps_at_decisions = True  # each agent's target is at its own next decision (SPEC 7)
 
     @classmethod
     def validate(cls, cfg: Any) -> None:

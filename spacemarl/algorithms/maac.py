@@ -147,6 +147,7 @@ class MAAC(OffPolicyAlgorithm):
     """Per-group actors and one attention critic (module docstring); an Adam per actor and one for the critic."""
 
     explore = "gumbel"  # a sample of softmax(logits); epsilon 0 by default
+    bootstraps_at_decisions = True  # each agent's target is at its own next decision (SPEC 7)
 
     def __init__(self, cfg: Any, env: Any, device: torch.device):
         super().__init__(cfg, env, device)

@@ -201,7 +201,7 @@ def fig5_1(out_dir: Path, n_points: int = 600, seed: int = 0) -> str:
             f"(Alfano case 5). Move with p > 0: {np.mean(move[above]) * 100:.0f}% of points "
             f"with theta < Pc (all of them with H > G: "
             f"{bool(np.all(move[above & (H > G)]))}), {np.mean(move[~above]) * 100:.0f}% "
-            f"with theta >= Pc. Written {path}.")
+            f"with theta >= Pc. Written {path.name}.")
     _write(out_dir, "fig5_1.md", text + "\n")
     _write(out_dir, "fig5_1.csv", _csv([["G", "H", "theta", "p_move"]]
                                        + [[f"{g:.6g}", f"{h:.6g}", f"{th:.6g}", f"{q:.6g}"]

@@ -19,14 +19,17 @@ def main(argv: list[str] | None = None) -> int:
                     "(e.g. docs/results)")
     args = ap.parse_args(argv)
     from spacemarl.report import game_report
-    game = game_report.read(args.sweep_dir)
-    if game is not None:  # a chapter-5 run directory: its report is written by the run itself
-        if args.publish:
-            print(f"published: {publish(game, args.publish)}", file=sys.stderr)
-        if not args.quiet:
-            print(Path(game["report"]).read_text())
-        return 0
     try:
+        game = game_report.read(args.sweep_dir)
+        if game is not None:  # a chapter-5 run directory: its report is written by the run itself
+            if args.table is not None:
+                raise ValueError(f"--table {args.table} does not apply to {args.sweep_dir}: it holds the game "
+                                 f"table {game['table']}'s report")
+            if args.publish:
+                print(f"published: {publish(game, args.publish)}", file=sys.stderr)
+            if not args.quiet:
+                print(Path(game["report"]).read_text())
+            return 0
         out = write_report(args.sweep_dir, args.table)
         if args.publish:
             print(f"published: {publish(out, args.publish)}", file=sys.stderr)

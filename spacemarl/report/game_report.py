@@ -38,9 +38,11 @@ def write(run_dir: str | Path, name: str, wall_s: float, argv: list[str] | None 
     body = (run_dir / f"{name}.md").read_text()
     _write(run_dir / "report.md", ("\n".join(header) + "\n" + body).encode())
     for ext in ("csv", "png"):
-        src = run_dir / f"{name}.{ext}"
+        src, dst = run_dir / f"{name}.{ext}", run_dir / f"report.{ext}"
         if src.exists():
-            _write(run_dir / f"report.{ext}", src.read_bytes())
+            _write(dst, src.read_bytes())
+        else:
+            dst.unlink(missing_ok=True)  # a reused run directory: no stale file from another table
     _write(run_dir / MARKER, json.dumps({"table": name, "wall_s": wall_s}).encode())
     return run_dir / "report.md"
 
@@ -51,4 +53,12 @@ def read(run_dir: str | Path) -> dict | None:
     marker = Path(run_dir) / MARKER
     if not marker.exists():
         return None
-    return {"table": json.loads(marker.read_text())["table"], "report": str(Path(run_dir) / "report.md")}
+    try:
+        table = json.loads(marker.read_text())["table"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{marker} is not a game report marker ({e}); rerun the game table into {run_dir}") from e
+    report = Path(run_dir) / "report.md"
+    if table not in GAME_TABLES or not report.exists():
+        raise ValueError(f"{marker} names {table!r} but {report} is missing or the table is unknown "
+                         f"(game tables: {', '.join(GAME_TABLES)}); rerun the game table into {run_dir}")
+    return {"table": table, "report": str(report)}

@@ -174,6 +174,7 @@ class OffPolicyAlgorithm(Algorithm):
     :meth:`acting_nets` and :meth:`train_step`; everything in ``self.online`` gets a target copy."""
 
     explore = "greedy"
+    bootstraps_at_decisions = False  # True: y = r + gamma Q at the agent's next decision (decision_rewards)
     episodes_per_iteration = 1
     stored_obs_keys = ("observation",)
 
@@ -262,29 +263,48 @@ class OffPolicyAlgorithm(Algorithm):
         valid = gd.get("valid")
         return valid if self.rewards_between_decisions else valid & gd.get("active")
 
-    def rewards(self, gd: TensorDictBase, g: str) -> torch.Tensor:
-        """Per-agent rewards [E, T, N] of a sampled batch, standardised by the buffer's moments over the
-        received rewards (A.2), and 0 where none is received (a standardised 0 would be a reward)."""
+    def _decision_sums(self, gd: TensorDictBase) -> torch.Tensor:
+        """Raw per-decision rewards [E, T, N] (with rewards between decisions): the reward at each of an
+        agent's decisions plus those it receives before its next one, undiscounted; 0 elsewhere."""
         r = gd.get("reward").squeeze(-1)
-        if self.a.reward_normalization:
-            mean, std = self.buffer.reward_moments(g)
-            r = (r - mean) / (std + 1e-6)
-        return torch.where(self.received(gd), r, torch.zeros_like(r))
-
-    def decision_rewards(self, gd: TensorDictBase, g: str) -> torch.Tensor:
-        """Per-agent rewards [E, T, N] of each decision, for learners that bootstrap from an agent's next
-        decision (:func:`at_next_decision`): :meth:`rewards`, plus, when the env gives rewards between
-        decisions, those received after a decision and before the agent's next one, undiscounted (the
-        semi-MDP reward, as MAPPO's ``masked_gae`` carry). Rewards before an agent's first decision
-        belong to none. In a synchronous env this is :meth:`rewards`."""
-        r = self.rewards(gd, g)
-        if not self.rewards_between_decisions:
-            return r
         live = gd.get("valid") & gd.get("active")
+        r = torch.where(self.received(gd), r, torch.zeros_like(r))
         between = torch.where(live, torch.zeros_like(r), r).cumsum(1)  # C[t]: carried rewards up to t
         last = (next_live_index(live) - 1).clamp(max=r.shape[1] - 1)  # the step before the next decision
         carried = between.gather(1, last) - between  # sum over (t, next decision)
         return torch.where(live, r + carried, torch.zeros_like(r))
+
+    def reward_sample(self, gd: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """(rewards, mask) [E, T, N] that the buffer's moments are taken over: the rewards this learner
+        trains on. Per decision (:meth:`decision_rewards`) when it bootstraps at decisions and the env
+        gives rewards between them, else per received step."""
+        if self.bootstraps_at_decisions and self.rewards_between_decisions:
+            return self._decision_sums(gd), gd.get("valid") & gd.get("active")
+        return gd.get("reward").squeeze(-1), self.received(gd)
+
+    def _standardise(self, r: torch.Tensor, g: str) -> torch.Tensor:
+        if not self.a.reward_normalization:
+            return r
+        mean, std = self.buffer.reward_moments(g)
+        return (r - mean) / (std + 1e-6)
+
+    def rewards(self, gd: TensorDictBase, g: str) -> torch.Tensor:
+        """Per-agent rewards [E, T, N] of a sampled batch, standardised by the buffer's moments over the
+        received rewards (A.2), and 0 where none is received (a standardised 0 would be a reward)."""
+        r = self._standardise(gd.get("reward").squeeze(-1), g)
+        return torch.where(self.received(gd), r, torch.zeros_like(r))
+
+    def decision_rewards(self, gd: TensorDictBase, g: str) -> torch.Tensor:
+        """Per-agent rewards [E, T, N] of each decision, for learners that bootstrap from an agent's next
+        decision (:func:`at_next_decision`, ``bootstraps_at_decisions``): :meth:`rewards`, or, when the env
+        gives rewards between decisions, the semi-MDP reward (as MAPPO's ``masked_gae`` carry): the reward
+        at the decision plus those received before the agent's next one, undiscounted, standardised as a
+        whole by the moments of those sums. Rewards before an agent's first decision belong to none."""
+        if not self.rewards_between_decisions:
+            return self.rewards(gd, g)
+        live = gd.get("valid") & gd.get("active")
+        r = self._standardise(self._decision_sums(gd), g)
+        return torch.where(live, r, torch.zeros_like(r))
 
     @staticmethod
     def bootstrap_masks(batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -341,7 +361,7 @@ class OffPolicyAlgorithm(Algorithm):
     def update(self, data: TensorDict) -> dict[str, float]:
         b, t = data.batch_size
         keep = [(g, k) for g in self.groups for k in (*self.stored_obs_keys, "action", "reward", "valid", "active")]
-        self.buffer.extend(data.select(*keep, "is_init", "done", "terminated"), self.groups, self.received)
+        self.buffer.extend(data.select(*keep, "is_init", "done", "terminated"), self.groups, self.reward_sample)
         self.episodes += b
         self.frames += b * t
         stats: dict[str, float] = {"epsilon": 1.0 if self._collecting_randomly else epsilon_at(self.a, self.frames - b * t),

@@ -28,15 +28,16 @@ class EpisodeReplay:
         return len(self.buffer)
 
     def extend(self, episodes: TensorDict, groups: list[str],
-               received: Callable[[TensorDict], torch.Tensor] | None = None) -> None:
+               reward_sample: Callable[[TensorDict], tuple[torch.Tensor, torch.Tensor]] | None = None) -> None:
         """Add the episodes [B, T] and refresh the per-group reward moments over the buffer's contents:
-        over the entries where ``received(group data)`` [E, T, N] is true (default: ``valid``), the
-        rewards the learner trains on (an async env's agent receives none between its decisions)."""
+        over ``reward_sample(group data)`` = (rewards, mask) [E, T, N], the rewards the learner trains on
+        (default: the stored rewards at ``valid`` entries)."""
         self.buffer.extend(episodes)
         stored = self.buffer.storage[: len(self.buffer)]  # a view: no copy of the stored observations
         for g in groups:
             gd = stored.get(g)
-            r = gd.get("reward").squeeze(-1)[gd.get("valid") if received is None else received(gd)]
+            r, mask = (gd.get("reward").squeeze(-1), gd.get("valid")) if reward_sample is None else reward_sample(gd)
+            r = r[mask]
             mean = r.mean() if r.numel() else torch.zeros((), dtype=r.dtype)
             self._reward_moments[g] = (mean, r.std() if r.numel() > 1 else torch.ones((), dtype=r.dtype))
 

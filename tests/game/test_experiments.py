@@ -127,3 +127,6 @@ def test_a_game_table_report_has_its_provenance_and_publishes(tmp_path):
     assert not (tmp_path / "docs" / "table5_3" / "report.png").exists()  # table 5.3 has no figure
     with pytest.raises(ValueError, match="'table5_9' is not a game table; valid: table5_3"):
         write(run, "table5_9", 1.0)
+    assert report_main([str(run), "--table", "table3_3", "--quiet"]) == 2  # a game dir is no sweep
+    (run / "game_report.json").write_text("{not json")
+    assert report_main([str(run), "--quiet"]) == 2

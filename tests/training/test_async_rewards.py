@@ -40,7 +40,7 @@ def test_reward_moments_skip_the_steps_between_decisions(tmp_path):
                      "done": torch.zeros(1, 4, 1, dtype=torch.bool), "terminated": torch.zeros(1, 4, 1, dtype=torch.bool)},
                     [1, 4])
     al.buffer.buffer.empty()
-    al.buffer.extend(ep, ["agents"], al.received)
+    al.buffer.extend(ep, ["agents"], al.reward_sample)
     mean, std = al.buffer.reward_moments("agents")
     assert float(mean) == pytest.approx(6.0) and float(std) == pytest.approx(2 ** 0.5)
     got = al.rewards(ep.get("agents"), "agents")[0, :, 0]
@@ -76,3 +76,23 @@ def test_rewards_between_decisions_go_to_the_earlier_decision(tmp_path):
                         want += r[w, u, i]
                 assert torch.allclose(got[w, s, i], want), (w, s, i)
 
+
+
+def test_decision_rewards_are_standardised_as_sums(tmp_path):
+    """With rewards between decisions and standardisation, a decision's reward is its raw sum standardised
+    by the moments of the sums (not a sum of standardised steps, whose shift would grow with the interval)."""
+    al = _learner(tmp_path / "accn", "accumulate", True)
+    assert al.bootstraps_at_decisions  # DGN
+    # 1 agent, 6 steps: decisions at 1 and 4 (not at 0: rewards before the first decision belong to none)
+    r = torch.tensor([[[9.0], [1.0], [2.0], [3.0], [4.0], [5.0]]])
+    active = torch.tensor([[[False], [True], [False], [False], [True], [False]]])
+    ep = TensorDict({"agents": _group(r, torch.ones_like(active), active),
+                     "is_init": torch.zeros(1, 6, 1, dtype=torch.bool), "done": torch.zeros(1, 6, 1, dtype=torch.bool),
+                     "terminated": torch.zeros(1, 6, 1, dtype=torch.bool)}, [1, 6])
+    al.buffer.buffer.empty()
+    al.buffer.extend(ep, ["agents"], al.reward_sample)
+    mean, std = al.buffer.reward_moments("agents")
+    assert float(mean) == pytest.approx(7.5) and float(std) == pytest.approx(torch.tensor([6.0, 9.0]).std().item())
+    got = al.decision_rewards(ep.get("agents"), "agents")[0, :, 0]
+    s = float(std) + 1e-6
+    assert torch.allclose(got, torch.tensor([0.0, (6 - 7.5) / s, 0.0, 0.0, (9 - 7.5) / s, 0.0]))
