@@ -28,7 +28,8 @@ from torch import Tensor, nn
 from spacemarl.algorithms import register_algorithm
 from spacemarl.errors import ConfigError, check_range
 from spacemarl.models.actor_critic import agent_masks
-from spacemarl.training.offpolicy import OffPolicyAlgorithm, OffPolicyConfig, at_next_decision
+from spacemarl.training.decisions import at_next_decision
+from spacemarl.training.offpolicy import OffPolicyAlgorithm, OffPolicyConfig
 from spacemarl.training.ppo_update import masked_mean
 
 

@@ -51,7 +51,8 @@ from torch import Tensor, nn
 
 from spacemarl.algorithms import register_algorithm
 from spacemarl.errors import ConfigError, check_range
-from spacemarl.training.offpolicy import FeatureNormMLP, OffPolicyAlgorithm, OffPolicyConfig, at_next_decision
+from spacemarl.training.decisions import at_next_decision
+from spacemarl.training.offpolicy import FeatureNormMLP, OffPolicyAlgorithm, OffPolicyConfig
 from spacemarl.training.policy import sample_categorical
 from spacemarl.training.ppo_update import masked_mean
 from spacemarl.training.replay import EpisodeReplay

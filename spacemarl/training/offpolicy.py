@@ -28,6 +28,7 @@ from torchrl.modules import EGreedyModule, QValueModule
 from spacemarl.algorithms.base import Algorithm, AlgorithmConfig
 from spacemarl.errors import ConfigError, check_choice, check_range
 from spacemarl.models.actor_critic import AgentNet
+from spacemarl.training.decisions import decision_sums
 from spacemarl.training.policy import n_actions_of, sample_categorical
 from spacemarl.training.ppo_update import TrainingError
 from spacemarl.training.replay import EpisodeReplay
@@ -66,34 +67,6 @@ def epsilon_at(a: OffPolicyConfig, frames: int) -> float:
     """Linear annealing from ``epsilon_start`` to ``epsilon_end`` over ``epsilon_anneal_frames`` env steps."""
     frac = min(1.0, frames / max(1, a.epsilon_anneal_frames))
     return a.epsilon_start + frac * (a.epsilon_end - a.epsilon_start)
-
-
-def next_live_index(live: torch.Tensor) -> torch.Tensor:
-    """live [E, T, N] -> for each step the index of the agent's next live step after it, T where none."""
-    t = live.shape[1]
-    steps = torch.arange(t, device=live.device).view(1, t, 1)
-    idx = torch.where(live, steps, torch.full_like(steps, t))
-    suffix_min = idx.flip(1).cummin(1).values.flip(1)  # first live step at or after t
-    return torch.cat([suffix_min[:, 1:], torch.full_like(suffix_min[:, :1], t)], 1)
-
-
-def at_next_decision(value: torch.Tensor, live: torch.Tensor, batch: TensorDictBase,
-                     valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Bootstrapping from each agent's next live step (SPEC 7: one discount per decision).
-
-    ``value`` [E, T, N]: the bootstrap value at every step; ``live`` [E, T, N]: valid & active; ``valid``
-    [E, T, N]. Returns (value at the agent's next live step t' [E, T, N], has_next, has_target): where no
-    t' follows, an agent that is finished (not valid at the end) or an episode that terminated has the
-    target r alone; an episode cut by the time limit has no target there. In a synchronous env (every
-    step live) t' = t + 1, the one-step target.
-    """
-    t = live.shape[1]
-    nxt = next_live_index(live)
-    has_next = nxt < t
-    future = value.gather(1, nxt.clamp(max=t - 1))
-    finished = ~valid[:, -1]  # [E, N]
-    terminated = batch.get("terminated")[:, -1:]  # [E, 1]
-    return future, has_next, has_next | (finished | terminated).unsqueeze(1)
 
 
 class ScorePolicy:
@@ -264,15 +237,8 @@ class OffPolicyAlgorithm(Algorithm):
         return valid if self.rewards_between_decisions else valid & gd.get("active")
 
     def _decision_sums(self, gd: TensorDictBase) -> torch.Tensor:
-        """Raw per-decision rewards [E, T, N] (with rewards between decisions): the reward at each of an
-        agent's decisions plus those it receives before its next one, undiscounted; 0 elsewhere."""
-        r = gd.get("reward").squeeze(-1)
-        live = gd.get("valid") & gd.get("active")
-        r = torch.where(self.received(gd), r, torch.zeros_like(r))
-        between = torch.where(live, torch.zeros_like(r), r).cumsum(1)  # C[t]: carried rewards up to t
-        last = (next_live_index(live) - 1).clamp(max=r.shape[1] - 1)  # the step before the next decision
-        carried = between.gather(1, last) - between  # sum over (t, next decision)
-        return torch.where(live, r + carried, torch.zeros_like(r))
+        """Raw per-decision rewards [E, T, N] of ``gd`` (:func:`~spacemarl.training.decisions.decision_sums`)."""
+        return decision_sums(gd.get("reward").squeeze(-1), self.received(gd), gd.get("valid") & gd.get("active"))
 
     def reward_sample(self, gd: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """(rewards, mask) [E, T, N] that the buffer's moments are taken over: the rewards this learner
@@ -296,7 +262,7 @@ class OffPolicyAlgorithm(Algorithm):
 
     def decision_rewards(self, gd: TensorDictBase, g: str) -> torch.Tensor:
         """Per-agent rewards [E, T, N] of each decision, for learners that bootstrap from an agent's next
-        decision (:func:`at_next_decision`, ``bootstraps_at_decisions``): :meth:`rewards`, or, when the env
+        decision (:func:`~spacemarl.training.decisions.at_next_decision`, ``bootstraps_at_decisions``): :meth:`rewards`, or, when the env
         gives rewards between decisions, the semi-MDP reward (as MAPPO's ``masked_gae`` carry): the reward
         at the decision plus those received before the agent's next one, undiscounted, standardised as a
         whole by the moments of those sums. Rewards before an agent's first decision belong to none."""

@@ -1,5 +1,5 @@
 """DGN in the asynchronous env (issue 14): an agent that does not act is no neighbour, and each agent
-bootstraps from its own next decision (SPEC 7); the shared next-decision target against a loop."""
+bootstraps from its own next decision (SPEC 7); the shared next-decision target (spacemarl.training.decisions) against a loop."""
 from dataclasses import replace
 
 import torch
@@ -9,7 +9,7 @@ from spacemarl.algorithms.dgn import DGNConfig, DGNNet
 from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import AsyncEnvConfig
 from spacemarl.training.experiment import Experiment
-from spacemarl.training.offpolicy import at_next_decision
+from spacemarl.training.decisions import at_next_decision
 from spacemarl.training.rollout import collect
 
 

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 
 from spacemarl.algorithms.maac import AttentionCritic, MAACConfig
-from spacemarl.training.offpolicy import next_live_index
+from spacemarl.training.decisions import next_live_index
 from spacemarl.algorithms.random import RandomConfig
 from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import AsyncEnvConfig, EnvConfig
@@ -44,8 +44,13 @@ def test_learner_learns_the_toy(tmp_path):
     """The learner tests' one-agent ground toy with every MAAC default (main.py: batch 1024, 4 updates per
     100 env steps, tau 1e-3, reward scale 100). Measured greedy success (seed 0): 0.52 at 8k frames, 0.71 at
     16k, 0.98 at 20k, 1.00 at 24k; random 0.08. With the advantage's sign flipped it fails."""
-    cfg = make_cfg(tmp_path, TOY, {"buffer_transitions": 1_000_000, "batch_transitions": 1024},
-                   num_envs=32, total_frames=24_000, eval_every=1000, checkpoint_every=1000, eval_episodes=100)
+    check_learns(tmp_path, TOY, 24_000)
+
+
+def check_learns(tmp_path, env, frames):
+    """Every MAAC default on ``env`` for ``frames`` frames: greedy success >= 0.8 where random stays < 0.3."""
+    cfg = make_cfg(tmp_path, env, {"buffer_transitions": 1_000_000, "batch_transitions": 1024},
+                   num_envs=32, total_frames=frames, eval_every=1000, checkpoint_every=1000, eval_episodes=100)
     ev = train(cfg)["final_eval"]
     rnd = train(replace(cfg, algorithm=RandomConfig(), model=ModelConfig(name="mlp"), run_dir=str(tmp_path / "r")))
     assert rnd["final_eval"]["success_rate"] < 0.3
@@ -60,12 +65,7 @@ def test_learner_learns_the_toy_in_the_async_env(tmp_path):
     decision from the next step (bootstrapping from t + 1 also learns it); the loop tests check that."""
     env = AsyncEnvConfig(info_mode="local", dynamics="ground", n_agents=1, n_obstacles=0, goal_radius_km=0.15,
                          episode_length=50, mu_max=3, scale_arena=False)
-    cfg = make_cfg(tmp_path, env, {"buffer_transitions": 1_000_000, "batch_transitions": 1024},
-                   num_envs=32, total_frames=32_000, eval_every=1000, checkpoint_every=1000, eval_episodes=100)
-    ev = train(cfg)["final_eval"]
-    rnd = train(replace(cfg, algorithm=RandomConfig(), model=ModelConfig(name="mlp"), run_dir=str(tmp_path / "r")))
-    assert rnd["final_eval"]["success_rate"] < 0.3
-    assert ev["success_rate"] >= 0.8, ev
+    check_learns(tmp_path, env, 32_000)
 
 
 @pytest.mark.parametrize("env", [EnvConfig(n_agents=3, info_mode="local"),
