@@ -31,7 +31,7 @@ def main() -> None:
     if args.threads < 1:
         ap.error(f"--threads={args.threads} must be >= 1")
     torch.set_num_threads(args.threads)
-    ex = experiment(args.algorithm, args.agents, args.epochs, args.num_envs, True)
+    ex = experiment(args.algorithm, args.agents, args.epochs, args.num_envs)
     iteration(ex)  # warm-up: kernels compile, the allocator settles
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         collect_s, update_s = iteration(ex)

@@ -1,10 +1,11 @@
 """End-to-end training throughput (collection + PPO updates), env steps per second, old vs new path.
 
 For spacemarl (graph) and rmappo (MLP, global observations) at N = 3 and N = 10 (M = 3 obstacles),
-builds two learners that differ only in ``algorithm.fast_update`` (old: the reference update and
-networks, new: the fast paths) and times them side by side in one process: after one warm-up
-iteration each, the iterations alternate old, new, old, new, ... so both see the same machine
-load. Prints env steps/s end to end and split into collection and update, and the speed-up.
+builds learners that differ only in their update path (``PATHS``: old, the reference update and
+networks; fast, the fast paths with the actor and critic sides one after the other; new, the
+default: the fast paths with ``parallel_actor_critic``) and times them side by side in one
+process: after one warm-up iteration each, the iterations alternate old, fast, new, old, ... so
+all see the same machine load. Prints env steps/s end to end and split into collection and update, and the speed-up.
 ``--rss`` also runs each path alone in a fresh process and prints its peak resident memory.
 On a host shared with other jobs, OpenMP's spin-waiting makes multi-threaded timings erratic
 (measured: 10x slower and varying); ``OMP_WAIT_POLICY=PASSIVE`` or ``--threads 1`` keep them stable.
@@ -15,7 +16,7 @@ modes, Table A.2 settings) have one path; an iteration is one episode per world 
 step per collected episode (A.2's train interval), so their rows are comparable to MAPPO's per env step.
 
 Usage: python benchmarks/train_throughput.py [--iterations 3] [--epochs 10] [--num-envs 128]
-       [--agents 3 10] [--algorithms spacemarl rmappo vdn qmix rmaddpg matd3 dgn] [--path both|old|new]
+       [--agents 3 10] [--algorithms spacemarl rmappo vdn qmix rmaddpg matd3 dgn] [--path old fast new]
        [--threads 0] [--rss]
        [--collectors direct process ray] [--workers 2]
 """
@@ -38,7 +39,11 @@ from spacemarl.training.experiment import Experiment
 from spacemarl.training.rollout import collect
 from spacemarl.utils.allocator import tune_allocator
 
-PATHS = {"old": False, "new": True}
+# Each path's MAPPO settings: old = the reference update; fast = the fast paths with the actor and
+# critic one after the other (the previous default); new = today's default (parallel_actor_critic auto).
+PATHS = {"old": {"fast_update": False, "parallel_actor_critic": False},
+         "fast": {"fast_update": True, "parallel_actor_critic": False},
+         "new": {"fast_update": True, "parallel_actor_critic": None}}
 PPO = ("spacemarl", "rmappo")
 # Off-policy learners: (model settings, info_mode) of their conf/method/<name>.yaml.
 OFF_POLICY = {"vdn": ({}, "global"), "qmix": ({}, "global"), "rmaddpg": ({}, "global"), "matd3": ({}, "global"),
@@ -58,14 +63,14 @@ def algorithm_preset(name: str) -> dict:
     return {k: v for k, v in node.items() if k not in ("defaults", "name")}
 
 
-def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, seed: int = 0,
+def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, path: str = "new", seed: int = 0,
                collector: str = "direct", workers: int = 1) -> Experiment:
-    """The benchmark's training setup (SPEC 5 hyperparameters, budget defaults) on one path."""
+    """The benchmark's training setup (SPEC 5 hyperparameters, budget defaults) on one of ``PATHS``."""
     env = EnvConfig(n_agents=n_agents, n_obstacles=3)
     if algorithm in ASYNC:
         from spacemarl.envs import AsyncEnvConfig
         name, extra = ASYNC[algorithm]
-        algo = MAPPOConfig(name=name, ppo_epochs=epochs, fast_update=fast, **algorithm_preset(name))
+        algo = MAPPOConfig(name=name, ppo_epochs=epochs, **PATHS[path], **algorithm_preset(name))
         model = ModelConfig(name="graph", **extra)
         env, info = AsyncEnvConfig(n_agents=n_agents), "graph"
     elif algorithm in OFF_POLICY:
@@ -74,7 +79,7 @@ def experiment(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: 
         algo, model = algorithm_entry(algorithm)[1](name=algorithm), ModelConfig(name="mlp", **extra)
     else:
         name, info = ("graph", "graph") if algorithm == "spacemarl" else ("mlp", "global")
-        algo, model = MAPPOConfig(name=algorithm, ppo_epochs=epochs, fast_update=fast), ModelConfig(name=name)
+        algo, model = MAPPOConfig(name=algorithm, ppo_epochs=epochs, **PATHS[path]), ModelConfig(name=name)
     cfg = validate(RunConfig(env=replace(env, info_mode=info), algorithm=algo,
                              model=model, budget=BudgetConfig(num_envs=num_envs), seed=seed,
                              logger=LoggerConfig(backends=[], progress_bar=False), run_dir=tempfile.mkdtemp(),
@@ -104,7 +109,7 @@ def iteration(ex: Experiment) -> tuple[float, float]:
 def measure(algorithm: str, n_agents: int, iterations: int, epochs: int, num_envs: int,
             paths: list[str]) -> dict[str, tuple[float, float, float]]:
     """Per path: (end-to-end, collect, update) env steps/s over ``iterations`` alternating iterations."""
-    exs = {p: experiment(algorithm, n_agents, epochs, num_envs, PATHS[p]) for p in paths}
+    exs = {p: experiment(algorithm, n_agents, epochs, num_envs, p) for p in paths}
     for ex in exs.values():  # warm-up: kernels compile, allocator settles (off-policy: the random episodes)
         while getattr(ex.algorithm, "episodes", 1) <= getattr(ex.algorithm.a, "warmup_episodes", 0):
             iteration(ex)
@@ -125,7 +130,7 @@ def measure(algorithm: str, n_agents: int, iterations: int, epochs: int, num_env
 def measure_collectors(algorithm: str, n_agents: int, iterations: int, epochs: int, num_envs: int,
                        collectors: list[str], workers: int) -> dict[str, tuple[float, float, float]]:
     """New path, per collector.backend: (end-to-end, collect, update) env steps/s, iterations alternating."""
-    exs = {c: experiment(algorithm, n_agents, epochs, num_envs, True, collector=c,
+    exs = {c: experiment(algorithm, n_agents, epochs, num_envs, collector=c,
                          workers=1 if c == "direct" else workers) for c in collectors}
     try:
         for ex in exs.values():
@@ -158,18 +163,18 @@ def _own_peak_rss_mb() -> float:
 
 def _peak_rss_child(args: tuple, queue) -> None:
     tune_allocator()
-    algorithm, n_agents, epochs, num_envs, fast, threads = args
+    algorithm, n_agents, epochs, num_envs, path, threads = args
     if threads:
         torch.set_num_threads(threads)
-    iteration(experiment(algorithm, n_agents, epochs, num_envs, fast))
+    iteration(experiment(algorithm, n_agents, epochs, num_envs, path))
     queue.put(_own_peak_rss_mb())
 
 
-def peak_rss_mb(algorithm: str, n_agents: int, epochs: int, num_envs: int, fast: bool, threads: int) -> float:
+def peak_rss_mb(algorithm: str, n_agents: int, epochs: int, num_envs: int, path: str, threads: int) -> float:
     """Peak resident memory (MB) of one training iteration on one path, in a fresh process."""
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_peak_rss_child, args=((algorithm, n_agents, epochs, num_envs, fast, threads), queue))
+    proc = ctx.Process(target=_peak_rss_child, args=((algorithm, n_agents, epochs, num_envs, path, threads), queue))
     proc.start()
     rss = queue.get()
     proc.join()
@@ -183,7 +188,8 @@ def main() -> None:
     ap.add_argument("--num-envs", type=int, default=128, help="parallel worlds (budget=thesis: 128)")
     ap.add_argument("--agents", type=int, nargs="+", default=[3, 10])
     ap.add_argument("--algorithms", nargs="+", default=list(PPO), choices=list(PPO) + list(ASYNC) + list(OFF_POLICY))
-    ap.add_argument("--path", default="both", choices=["both", "old", "new"])
+    ap.add_argument("--path", nargs="+", default=["old", "new"], choices=list(PATHS),
+                    help="paths timed side by side (speed-up: against the first)")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     ap.add_argument("--rss", action="store_true", help="also the peak memory of each path alone")
     ap.add_argument("--collectors", nargs="+", default=[], choices=["direct", "process", "ray"],
@@ -193,12 +199,12 @@ def main() -> None:
     tune_allocator()
     if args.threads:
         torch.set_num_threads(args.threads)
-    paths = ["old", "new"] if args.path == "both" else [args.path]
+    paths = list(dict.fromkeys(args.path))
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()} (OMP_WAIT_POLICY="
           f"{os.environ.get('OMP_WAIT_POLICY', 'unset')}), worlds {args.num_envs}, PPO epochs {args.epochs}, rollout "
           f"2 episodes/iteration (asynccomarl: 1 of 125 steps), {args.iterations} timed iterations per path (alternating)")
     head = f"{'algorithm':<15}{'N':>3}{'path':>6}{'end-to-end steps/s':>20}{'collect steps/s':>17}{'update steps/s':>16}"
-    print(head + ("    speed-up" if len(paths) == 2 else "") + ("   peak RSS MB" if args.rss else ""), flush=True)
+    print(head + ("    speed-up" if len(paths) > 1 else "") + ("   peak RSS MB" if args.rss else ""), flush=True)
     for algorithm in args.algorithms:
         for n in args.agents:
             own = paths if algorithm in PPO or algorithm in ASYNC else ["new"]  # off-policy: one path
@@ -206,10 +212,10 @@ def main() -> None:
             for p in own:
                 e2e, col, upd = res[p]
                 line = f"{algorithm:<15}{n:>3}{p:>6}{e2e:>20.0f}{col:>17.0f}{upd:>16.0f}"
-                if len(paths) == 2:
-                    line += f"{e2e / res['old'][0]:>11.2f}x" if p == "new" and "old" in res else " " * 12
+                if len(paths) > 1:
+                    line += f"{e2e / res[own[0]][0]:>11.2f}x" if p != own[0] else " " * 12
                 if args.rss:
-                    line += f"{peak_rss_mb(algorithm, n, args.epochs, args.num_envs, PATHS[p], args.threads):>14.0f}"
+                    line += f"{peak_rss_mb(algorithm, n, args.epochs, args.num_envs, p, args.threads):>14.0f}"
                 print(line, flush=True)
     if args.collectors:
         print(f"\nnew path by collector.backend ({args.workers} workers for process / ray)")

@@ -397,8 +397,8 @@ class GCS(MAPPO):
         return {"loss_graph": self.a.graph_loss_coeff * pg + self.a.acyclicity_coeff * h, "loss_graph_pg": pg,
                 "acyclicity": h}
 
-    def _group_loss(self, mb: TensorDict, g: str, critic_h0: Tensor) -> dict[str, Tensor]:
-        out = super()._group_loss(mb, g, critic_h0)
+    def _actor_loss(self, mb: TensorDict, g: str) -> dict[str, Tensor]:
+        out = super()._actor_loss(mb, g)
         gl = self.graph_loss(mb.get(g), g)
         out["total"] = out["total"] + gl["loss_graph"]
         out.update(gl)

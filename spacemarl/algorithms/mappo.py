@@ -13,6 +13,8 @@ Losses and gradients equal the reference path's (``fast_update=false``) to float
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor, wait
+import functools
 from dataclasses import asdict, dataclass
 from typing import Any, Optional
 
@@ -62,6 +64,11 @@ class MAPPOConfig(AlgorithmConfig):
     normalize_advantage: bool = True
     # The same update on the fast paths (module docstring); false: the reference implementation.
     fast_update: bool = True
+    # true: each update step runs the critic's loss and backward on a second thread while the actor's
+    # run on this one, each with half of torch's intra-op threads (exact: the same gradients bit for bit;
+    # 1.1x on 2 cores, benchmarks/train_throughput.py); false: one after the other on all threads;
+    # None: true when torch has >= 2 threads.
+    parallel_actor_critic: Optional[bool] = None
     # true: learn from each agent's own decisions only (the env's active & valid masks: storage at
     # decision times, GAE per decision, masked losses, GRU steps at decisions; AsyncCoMARL, SPEC 7).
     # false: every agent acts and is live at every step (SPEC 7's synchronous SpaceMARL in the async
@@ -71,7 +78,13 @@ class MAPPOConfig(AlgorithmConfig):
     decision_masks: Optional[bool] = None
 
 
-SYNCHRONOUS = ("spacemarl", "rmappo")  # decision_masks=None: every agent live at every step
+SYNCHRONOUS = ("spacemarl", "rmappo")
+
+
+@functools.cache
+def _second_thread() -> ThreadPoolExecutor:
+    """The process's one worker thread for ``parallel_actor_critic`` (created on first use)."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="critic-update")  # decision_masks=None: every agent live at every step
 
 
 def decides_on_masks(a: MAPPOConfig) -> bool:
@@ -184,31 +197,79 @@ class MAPPO(Algorithm):
         chunk_h = {g: h.reshape(b * (t // c), *h.shape[2:]) for g, h in critic_h.items()}
         clip_groups = self.clip_groups()
         whole = a.fast_update and a.num_minibatches == 1  # one minibatch of every chunk: no gather needed
+        threads = torch.get_num_threads()
+        two_threads = self._two_threads(threads)
         stats: dict[str, float] = {}
         count = 0
-        for _ in range(a.ppo_epochs):
-            perm = torch.randperm(chunks.shape[0], generator=self.minibatch_gen).to(data.device)
-            for idx in perm.chunk(a.num_minibatches):
-                mb = chunks if whole else chunks[idx]
-                total, parts = 0.0, {}
-                for g in self.groups:
-                    loss_g = self._group_loss(mb, g, chunk_h[g] if whole else chunk_h[g][idx])
-                    total = total + loss_g["total"]
-                    for k, v in loss_g.items():
-                        parts[k] = parts.get(k, 0.0) + v.detach()
-                if not torch.isfinite(total):
-                    raise TrainingError(f"non-finite loss (actor {float(parts['loss_actor']):.4g}, value "
-                                        f"{float(parts['loss_value']):.4g}); try a smaller algorithm.lr")
-                self.optimizer.zero_grad(set_to_none=True)
-                total.backward()
-                grad_norm = [nn.utils.clip_grad_norm_(ps, a.max_grad_norm) for ps in clip_groups][0]
-                self.optimizer.step()
-                parts["grad_norm"] = grad_norm.detach()
-                for k, v in parts.items():
-                    if k != "total":
+        if two_threads:  # the two sides split torch's intra-op threads
+            torch.set_num_threads(max(1, threads // 2))
+        try:
+            for _ in range(a.ppo_epochs):
+                perm = torch.randperm(chunks.shape[0], generator=self.minibatch_gen).to(data.device)
+                for idx in perm.chunk(a.num_minibatches):
+                    mb = chunks if whole else chunks[idx]
+                    h0 = {g: chunk_h[g] if whole else chunk_h[g][idx] for g in self.groups}
+                    self.optimizer.zero_grad(set_to_none=True)
+                    parts = self._losses_and_gradients(mb, h0, two_threads)
+                    grad_norm = [nn.utils.clip_grad_norm_(ps, a.max_grad_norm) for ps in clip_groups][0]
+                    self.optimizer.step()
+                    parts["grad_norm"] = grad_norm.detach()
+                    for k, v in parts.items():
                         stats[k] = stats.get(k, 0.0) + float(v)
-                count += 1
+                    count += 1
+        finally:
+            torch.set_num_threads(threads)
         return {k: v / count for k, v in stats.items()}
+
+    def _losses_and_gradients(self, mb: TensorDict, h0: dict[str, torch.Tensor], two_threads: bool
+                              ) -> dict[str, torch.Tensor]:
+        """Every group's actor and critic losses on ``mb`` and their backward passes; returns the detached parts.
+
+        ``two_threads``: the critic side runs on a second thread while this one runs the actor side. The
+        two share no parameter (``_two_threads``), so every gradient is the one backward of the summed
+        loss gives, bit for bit; torch releases the GIL inside its kernels, so the sides overlap.
+        """
+        def side(losses) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+            total, parts = 0.0, {}
+            for out in losses():
+                total = total + out.pop("total")
+                for k, v in out.items():
+                    parts[k] = parts.get(k, 0.0) + v.detach()
+            if torch.isfinite(total):
+                total.backward()
+            return total.detach(), parts
+
+        def actor_side():
+            return side(lambda: [self._actor_loss(mb, g) for g in self.groups])
+
+        def critic_side():
+            return side(lambda: [self._critic_loss(mb, g, h0[g]) for g in self.groups])
+
+        if two_threads:
+            critic = _second_thread().submit(critic_side)
+            try:
+                actor_total, actor_parts = actor_side()
+            finally:
+                wait([critic])  # never leave the critic side running
+            critic_total, critic_parts = critic.result()
+        else:
+            (actor_total, actor_parts), (critic_total, critic_parts) = actor_side(), critic_side()
+        parts = {**actor_parts, **critic_parts}
+        if not (torch.isfinite(actor_total) and torch.isfinite(critic_total)):
+            raise TrainingError(f"non-finite loss (actor {float(parts['loss_actor']):.4g}, value "
+                                f"{float(parts['loss_value']):.4g}); try a smaller algorithm.lr")
+        return parts
+
+    def _two_threads(self, threads: int) -> bool:
+        """Whether this update runs the actor and critic sides at once (``parallel_actor_critic``)."""
+        actor = {id(p) for p in self.actors.parameters()}
+        shared = [n for n, p in self.critics.named_parameters() if id(p) in actor]
+        if self.a.parallel_actor_critic is None:
+            return threads >= 2 and not shared
+        if self.a.parallel_actor_critic and shared:
+            raise ConfigError(f"algorithm.parallel_actor_critic=true needs disjoint actor and critic parameters; "
+                              f"shared: {shared[:3]}; set algorithm.parallel_actor_critic=false or null")
+        return bool(self.a.parallel_actor_critic)
 
     def clip_groups(self) -> list[list[nn.Parameter]]:
         """Parameter groups whose gradient norms are clipped separately (the first one's norm is logged)."""
@@ -253,21 +314,24 @@ class MAPPO(Algorithm):
             return gd.get("valid") & gd.get("active")
         return torch.ones_like(gd.get("valid"))
 
-    def _group_loss(self, mb: TensorDict, g: str, critic_h0: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _actor_loss(self, mb: TensorDict, g: str) -> dict[str, torch.Tensor]:
+        """Group ``g``'s clipped surrogate and entropy bonus on ``mb`` ("total": what its actor minimises)."""
         a = self.a
         gd = mb.get(g)
-        inputs = gd.select(*self.actor_keys)
-        is_init = mb.get("is_init")
-        live = self.live(gd)
-        logits, _ = self.actors[g].sequence(inputs, gd.get("actor_h")[:, 0], is_init)
-        pl = policy_loss(logits, gd.get("action"), gd.get("sample_log_prob"), gd.get("advantage"), live,
+        logits, _ = self.actors[g].sequence(gd.select(*self.actor_keys), gd.get("actor_h")[:, 0], mb.get("is_init"))
+        pl = policy_loss(logits, gd.get("action"), gd.get("sample_log_prob"), gd.get("advantage"), self.live(gd),
                          a.clip_epsilon, a.entropy_coeff)
-        v_new, _ = self.critics[g].sequence(gd.select(*self.critic_keys), critic_h0, is_init)
-        vl = value_loss(v_new.squeeze(-1), gd.get("value_old"), gd.get("value_target"), live, a.huber_delta,
-                        a.clip_epsilon if a.clip_value else None)
-        actor_loss = pl["loss_objective"] + pl["loss_entropy"]
-        return {"total": actor_loss + a.value_loss_coeff * vl, "loss_actor": pl["loss_objective"], "loss_value": vl,
+        return {"total": pl["loss_objective"] + pl["loss_entropy"], "loss_actor": pl["loss_objective"],
                 "entropy": pl["entropy"], "kl_approx": pl["kl_approx"], "clip_fraction": pl["clip_fraction"]}
+
+    def _critic_loss(self, mb: TensorDict, g: str, critic_h0: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Group ``g``'s (clipped) value loss on ``mb`` ("total": value_loss_coeff times it)."""
+        a = self.a
+        gd = mb.get(g)
+        v_new, _ = self.critics[g].sequence(gd.select(*self.critic_keys), critic_h0, mb.get("is_init"))
+        vl = value_loss(v_new.squeeze(-1), gd.get("value_old"), gd.get("value_target"), self.live(gd), a.huber_delta,
+                        a.clip_epsilon if a.clip_value else None)
+        return {"total": a.value_loss_coeff * vl, "loss_value": vl}
 
     # ---------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:

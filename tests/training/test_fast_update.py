@@ -1,4 +1,5 @@
-"""algorithm.fast_update: the first update's losses and gradients equal the reference path's (float32 rounding)."""
+"""algorithm.fast_update: the first update's losses and gradients equal the reference path's (float32 rounding);
+algorithm.parallel_actor_critic: the actor and critic sides on two threads give the same update bit for bit."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -10,17 +11,19 @@ from tensordict import TensorDict
 from spacemarl.algorithms.mappo import MAPPOConfig
 from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import EnvConfig
+from spacemarl.errors import ConfigError
 from spacemarl.training.experiment import Experiment
 from spacemarl.training.rollout import collect
 from tests.training.test_groups_and_masks import _insert_agent
 from tests.training.toy_groups import ToyGroupsConfig
 
 
-def _experiment(tmp_path, fast: bool, env, model: str, chunk: int = 10) -> Experiment:
+def _experiment(tmp_path, fast: bool, env, model: str, chunk: int = 10, parallel: bool | None = None) -> Experiment:
     b = replace(BUDGETS["smoke"], num_envs=6)
     cfg = validate(RunConfig(env=env, algorithm=MAPPOConfig(name="mappo", ppo_epochs=2, chunk_length=chunk,
-                                                            fast_update=fast),
-                             model=ModelConfig(name=model), budget=b, seed=3, run_dir=str(tmp_path / str(fast)),
+                                                            fast_update=fast, parallel_actor_critic=parallel),
+                             model=ModelConfig(name=model), budget=b, seed=3,
+                             run_dir=str(tmp_path / f"{fast}-{parallel}"),
                              logger=LoggerConfig(backends=[], progress_bar=False)))
     return Experiment(cfg)
 
@@ -30,11 +33,16 @@ def _first_update(ex: Experiment, data: TensorDict) -> tuple[dict, list[torch.Te
     step sees, and the update's statistics."""
     algo = ex.algorithm
     losses, grads = {}, []
-    group_loss, step = algo._group_loss, algo.optimizer.step
+    actor_loss, critic_loss, step = algo._actor_loss, algo._critic_loss, algo.optimizer.step
 
-    def spy_loss(mb, g, h0):
-        out = group_loss(mb, g, h0)
-        losses.setdefault(g, {k: v.detach().clone() for k, v in out.items()})
+    def spy_actor(mb, g):
+        out = actor_loss(mb, g)
+        losses.setdefault((g, "actor"), {k: v.detach().clone() for k, v in out.items()})
+        return out
+
+    def spy_critic(mb, g, h0):
+        out = critic_loss(mb, g, h0)
+        losses.setdefault((g, "critic"), {k: v.detach().clone() for k, v in out.items()})
         return out
 
     def spy_step(*args, **kw):
@@ -43,7 +51,7 @@ def _first_update(ex: Experiment, data: TensorDict) -> tuple[dict, list[torch.Te
                          for p in [*algo.actors.parameters(), *algo.critics.parameters()])
         return step(*args, **kw)
 
-    algo._group_loss, algo.optimizer.step = spy_loss, spy_step
+    algo._actor_loss, algo._critic_loss, algo.optimizer.step = spy_actor, spy_critic, spy_step
     stats = algo.update(data.clone())
     return losses, grads, stats
 
@@ -93,3 +101,46 @@ def test_fast_update_equals_reference_with_an_invalid_agent(tmp_path):
 
 def test_fast_update_equals_reference_for_two_groups(tmp_path):
     assert_fast_update_equals_reference(tmp_path, ToyGroupsConfig(), "mlp", chunk=5)
+
+
+@pytest.mark.parametrize("env,model,chunk", [(EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph", 10),
+                                             (ToyGroupsConfig(), "mlp", 5)], ids=["graph", "two-groups"])
+def test_parallel_actor_critic_is_the_same_update_bit_for_bit(tmp_path, env, model, chunk):
+    one, two = (_experiment(tmp_path, True, env, model, chunk, parallel) for parallel in (False, True))
+    data = collect(one.env, one.algorithm.collection_policy(), 2, one.algorithm.stored_keys)
+    (l_one, g_one, s_one), (l_two, g_two, s_two) = _first_update(one, data), _first_update(two, data)
+    assert l_one.keys() == l_two.keys() and len(g_one) == len(g_two) > 0
+    for key in l_one:
+        for k in l_one[key]:
+            assert torch.equal(l_one[key][k], l_two[key][k]), (key, k)
+    assert all(torch.equal(a, b) for a, b in zip(g_one, g_two))
+    assert s_one == s_two
+    for p, q in zip([*one.algorithm.actors.parameters(), *one.algorithm.critics.parameters()],
+                    [*two.algorithm.actors.parameters(), *two.algorithm.critics.parameters()]):
+        assert torch.equal(p, q)  # after the whole update (2 epochs)
+
+
+def test_parallel_actor_critic_restores_the_thread_count(tmp_path):
+    ex = _experiment(tmp_path, True, EnvConfig(n_agents=2, n_obstacles=0), "mlp", parallel=True)
+    data = collect(ex.env, ex.algorithm.collection_policy(), 2, ex.algorithm.stored_keys)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        halves = []
+        actor_loss = ex.algorithm._actor_loss
+        ex.algorithm._actor_loss = lambda mb, g: halves.append(torch.get_num_threads()) or actor_loss(mb, g)
+        ex.algorithm.update(data)
+        assert halves and set(halves) == {1}  # each side gets half of the threads
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_parallel_actor_critic_needs_disjoint_parameters(tmp_path):
+    ex = _experiment(tmp_path, True, EnvConfig(n_agents=2, n_obstacles=0), "mlp", parallel=True)
+    algo = ex.algorithm
+    algo.critics["agents"].shared = algo.actors["agents"]  # the critic now holds the actor's parameters too
+    with pytest.raises(ConfigError, match="parallel_actor_critic=true needs disjoint"):
+        algo.update(collect(ex.env, algo.collection_policy(), 2, algo.stored_keys))
+    algo.a.parallel_actor_critic = None
+    assert not algo._two_threads(2)  # auto: one thread after the other

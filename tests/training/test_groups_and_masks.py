@@ -132,7 +132,7 @@ def _gradients(algo, data: TensorDict) -> list[torch.Tensor]:
     chunks = data.reshape(b, t // c, c).reshape(-1, c)
     h = critic_h.reshape(-1, *critic_h.shape[2:])
     algo.optimizer.zero_grad()
-    algo._group_loss(chunks, "agents", h)["total"].backward()
+    (algo._actor_loss(chunks, "agents")["total"] + algo._critic_loss(chunks, "agents", h)["total"]).backward()
     return [torch.zeros_like(p) if p.grad is None else p.grad.clone()
             for p in list(algo.actors.parameters()) + list(algo.critics.parameters())]
 
