@@ -65,9 +65,10 @@ class MAPPOConfig(AlgorithmConfig):
     # The same update on the fast paths (module docstring); false: the reference implementation.
     fast_update: bool = True
     # true: each update step runs the critic's loss and backward on a second thread while the actor's
-    # run on this one, each with half of torch's intra-op threads (exact: the same gradients bit for bit;
-    # 1.1x on 2 cores, benchmarks/train_throughput.py); false: one after the other on all threads;
-    # None: true when torch has >= 2 threads.
+    # run on this one, each with half of torch's intra-op threads (exact: the same gradients bit for bit).
+    # Measured end to end on 2 cores (benchmarks/train_throughput.py): 1.20x for spacemarl N = 3 with
+    # the other core busy, 0.97-1.08x on a quiet host (rmappo 0.94x). false: one after the other on
+    # all threads. None: true when torch has >= 2 threads.
     parallel_actor_critic: Optional[bool] = None
     # true: learn from each agent's own decisions only (the env's active & valid masks: storage at
     # decision times, GAE per decision, masked losses, GRU steps at decisions; AsyncCoMARL, SPEC 7).
