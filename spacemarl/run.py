@@ -44,14 +44,14 @@ def dispatch(cfg: RunConfig) -> dict:
     if cfg.entry.startswith("game."):
         from spacemarl.game import experiments
         name = cfg.entry.split(".", 1)[1]
-        from spacemarl.report import game_report
-        fn = experiments.EXPERIMENTS.get(name) if name in game_report.GAME_TABLES else None
+        from spacemarl.report import run_report
+        fn = experiments.EXPERIMENTS.get(name) if name in run_report.GAME_TABLES else None
         if fn is None:
-            valid = [f"game.{k}" for k in experiments.EXPERIMENTS if k in game_report.GAME_TABLES]
+            valid = [f"game.{k}" for k in experiments.EXPERIMENTS if k in run_report.GAME_TABLES]
             raise ConfigError(f"entry={cfg.entry!r} is not a game experiment; valid: {', '.join(valid)}")
         start = time.perf_counter()
         print(fn(Path(cfg.run_dir)))
-        print(f"report: {game_report.write(cfg.run_dir, name, time.perf_counter() - start)}")
+        print(f"report: {run_report.write(cfg.run_dir, name, time.perf_counter() - start)}")
         return {}
     if cfg.entry == "report.table3_1":
         from spacemarl.report import table3_1
@@ -60,11 +60,13 @@ def dispatch(cfg: RunConfig) -> dict:
     if cfg.entry not in ("train", "fig4_2"):
         raise ConfigError(f"entry={cfg.entry!r} is not valid; choose train, fig4_2, report.table3_1 or game.<table>")
     from spacemarl.training.train import train
+    start = time.perf_counter()
     summary = train(cfg)
     if cfg.entry == "fig4_2":  # +experiment=fig4_2: train, then draw the figure from the run's checkpoint
-        from spacemarl.report import fig4_2
+        from spacemarl.report import fig4_2, run_report
         summary["figure"] = fig4_2.write(Path(cfg.run_dir))
         print(f"figure: {summary['figure']}")
+        print(f"report: {run_report.write(cfg.run_dir, 'fig4_2', time.perf_counter() - start)}")
     return summary
 
 

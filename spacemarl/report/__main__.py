@@ -12,23 +12,23 @@ from spacemarl.report import TABLES, publish, write_report
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m spacemarl.report", description=__doc__)
     ap.add_argument("sweep_dir", help="a multirun directory, e.g. multirun/table3_3/2025-01-01_12-00-00, or the "
-                    "run directory of a chapter-5 game table")
+                    "run directory of a single-run experiment (a chapter-5 game table, fig4_2)")
     ap.add_argument("--table", choices=sorted(TABLES), help="which table (default: read from the sweep)")
     ap.add_argument("--quiet", action="store_true", help="do not print the report")
     ap.add_argument("--publish", metavar="DIR", help="also copy the report files to DIR/<table>/ "
                     "(e.g. docs/results)")
     args = ap.parse_args(argv)
-    from spacemarl.report import game_report
+    from spacemarl.report import run_report
     try:
-        game = game_report.read(args.sweep_dir)
-        if game is not None:  # a chapter-5 run directory: its report is written by the run itself
+        single = run_report.read(args.sweep_dir)
+        if single is not None:  # a single-run experiment (chapter 5, figure 4.2): its report is written by the run
             if args.table is not None:
-                raise ValueError(f"--table {args.table} does not apply to {args.sweep_dir}: it holds the game "
-                                 f"table {game['table']}'s report")
+                raise ValueError(f"--table {args.table} does not apply to {args.sweep_dir}: it holds the "
+                                 f"single-run experiment {single['table']}'s report")
             if args.publish:
-                print(f"published: {publish(game, args.publish)}", file=sys.stderr)
+                print(f"published: {publish(single, args.publish)}", file=sys.stderr)
             if not args.quiet:
-                print(Path(game["report"]).read_text())
+                print(Path(single["report"]).read_text())
             return 0
         out = write_report(args.sweep_dir, args.table)
         if args.publish:

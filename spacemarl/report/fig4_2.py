@@ -192,13 +192,62 @@ def attention_figure(policy: Any, env_cfg: Any, path: str, seed: int, agent: int
 
 
 def write(run_dir: str | Path, path: str | Path | None = None, agent: int = 0) -> str:
-    """Figure 4.2 of the checkpoint in ``run_dir`` (default file ``run_dir/fig4_2.png``)."""
+    """Figure 4.2 of the checkpoint in ``run_dir`` (default file ``run_dir/fig4_2.png``); with the default
+    file, also ``fig4_2.md`` / ``.csv`` beside it (:func:`write_tables`, what the run's report wraps)."""
+    from spacemarl.envs import build_env
     from spacemarl.evaluate import checkpoint_env, load_policy
     run_dir = Path(run_dir)
     ck_env = checkpoint_env(str(run_dir))
     policy, ck = load_policy(str(run_dir), ck_env)
-    out = str(path or run_dir / FIGURE_NAME)
-    return attention_figure(policy, ck_env, out, ck["config"]["eval_seed"], agent)
+    out = str(check_path(str(path or run_dir / FIGURE_NAME)))
+    graph_actor(policy, str(run_dir))
+    rec = record_episode(policy, build_env(ck_env, num_envs=1, seed=ck["config"]["eval_seed"]), agent)
+    family = "async " if hasattr(ck_env, "mu_max") else ""
+    draw(out, rec, f"Attention of agent {agent}, {family}{ck_env.dynamics} {ck_env.task}, N = {ck_env.n_agents} "
+                   "(figure 4.2)")
+    if path is None:
+        write_tables(run_dir, rec)
+    return out
+
+
+def write_tables(run_dir: Path, rec: dict[str, Any]) -> None:
+    """``fig4_2.csv`` (the attention weights at the figure's decision times: tau, step, layer, node, weight)
+    and ``fig4_2.md`` (the run's final evaluation and the readout layer's weights) into ``run_dir``."""
+    import csv
+    import io
+    import json
+    k, times = rec["agent"], decision_times(rec)
+    dec = [s["t"] for s in rec["steps"] if s["decides"]]
+    e = rec["steps"][0]["pos"].shape[0]
+    labels = node_labels(rec, e)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["tau", "step", "layer", "node", "neighbour", "weight"])
+    for t in times:
+        s = rec["steps"][t]
+        for layer in range(s["attention"].shape[0]):
+            for j in range(e):
+                if j != k:
+                    w.writerow([dec.index(t), t, layer + 1, labels[j], int(bool(s["edges"][k, j])),
+                                f"{float(s['attention'][layer, j]):.4f}"])
+    atomic_write(run_dir / "fig4_2.csv", lambda tmp: Path(tmp).write_text(buf.getvalue()), suffix=".csv")
+    lines = [f"Agent {k}'s attention at its first, middle and last decision of one greedy evaluation episode "
+             f"(thesis: tau = 0, 6, 18); figure: report.png, every layer's weights: report.csv.", ""]
+    summary = run_dir / "summary.json"
+    if summary.exists():
+        s = json.loads(summary.read_text())
+        ev = s.get("final_eval", {})
+        keys = [m for m in ("success_rate", "episode_fraction", "collisions_per_agent", "comm_frequency") if m in ev]
+        lines += [f"Trained policy ({s.get('algorithm', '?')}, {s.get('frames', '?')} frames), final greedy "
+                  "evaluation:", "", "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
+                  "| " + " | ".join(f"{float(ev[m]):.3f}" for m in keys) + " |", ""]
+    others = [j for j in range(e) if j != k]
+    lines += ["Readout-layer weights (mean over heads; a node that is no neighbour gets 0):", "",
+              "| tau (step) | " + " | ".join(labels[j] for j in others) + " |", "|---|" + "---|" * len(others)]
+    for t in times:
+        att = rec["steps"][t]["attention"][-1]
+        lines.append(f"| {dec.index(t)} ({t}) | " + " | ".join(f"{float(att[j]):.2f}" for j in others) + " |")
+    atomic_write(run_dir / "fig4_2.md", lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"), suffix=".md")
 
 
 def main(argv: list[str] | None = None) -> int:

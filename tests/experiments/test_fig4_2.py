@@ -46,6 +46,26 @@ def test_experiment_writes_figure(run_dir):
     assert (run_dir / "fig4_2.png").read_bytes()[:8] == PNG
 
 
+def test_experiment_writes_its_report_with_provenance(run_dir):
+    import csv
+
+    from spacemarl.report.run_report import read
+    assert read(run_dir) == {"table": "fig4_2", "report": str(run_dir / "report.md")}
+    md = (run_dir / "report.md").read_text()
+    assert md.startswith("# Figure 4.2") and "commit `" in md and "cores" in md and "Wall time:" in md
+    assert "success_rate" in md and (run_dir / "report.png").read_bytes()[:8] == PNG
+    with open(run_dir / "report.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and {r["layer"] for r in rows} == {"1", "2"} and rows[0]["tau"] == "0"
+    for tau in {r["tau"] for r in rows}:  # each layer's weights over the other nodes: 1 with a neighbour, else 0
+        for layer in ("1", "2"):
+            cell = [r for r in rows if r["tau"] == tau and r["layer"] == layer]
+            total = sum(float(r["weight"]) for r in cell)
+            has_edge = any(r["neighbour"] == "1" for r in cell)
+            assert total == pytest.approx(1.0 if has_edge else 0.0, abs=2e-3), (tau, layer)
+            assert all(float(r["weight"]) == 0 for r in cell if r["neighbour"] == "0")
+
+
 def test_evaluate_cli_writes_figure_atomically(run_dir, tmp_path, capsys):
     from spacemarl.evaluate import main
     out = tmp_path / "figs" / "att.png"

@@ -9,14 +9,14 @@ from pathlib import Path
 import pytest
 
 from spacemarl.report import REPORT_FILES, TABLES, thesis_values
-from spacemarl.report.game_report import GAME_TABLES
+from spacemarl.report.run_report import RUN_REPORTS
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs" / "results"
 EXPERIMENTS = ROOT / "spacemarl" / "conf" / "experiment"
 FOLDERS = sorted(p.parent for p in RESULTS.glob("*/report.csv"))
-PUBLISHED = [p for p in FOLDERS if p.name not in GAME_TABLES]  # the training tables (spacemarl.report)
-GAME = [p for p in FOLDERS if p.name in GAME_TABLES]  # chapter 5 (spacemarl.report.game_report)
+PUBLISHED = [p for p in FOLDERS if p.name not in RUN_REPORTS]  # the training tables (spacemarl.report)
+SINGLE = [p for p in FOLDERS if p.name in RUN_REPORTS]  # chapter 5, figure 4.2 (spacemarl.report.run_report)
 GAME_THESIS = ROOT / "spacemarl" / "game" / "thesis_values.json"
 
 
@@ -66,15 +66,15 @@ def _game_thesis_columns(table: str) -> dict[str, list[str]]:
         return {"thesis time": [r[0] for r in rows], "thesis dT": [r[1] for r in rows],
                 "thesis true (km)": [str(r[2]) for r in rows], "thesis EKF (km)": [str(r[3]) for r in rows],
                 "thesis error %": [str(r[1]) for r in t["table5_7"]["rows"]]}
-    return {}  # fig5_1: the thesis prints a figure, no values
+    return {}  # fig5_1, fig4_2: the thesis prints a figure, no values
 
 
-@pytest.mark.parametrize("folder", GAME, ids=[p.name for p in GAME])
-def test_a_published_game_report_prints_the_thesis_values(folder):
+@pytest.mark.parametrize("folder", SINGLE, ids=[p.name for p in SINGLE])
+def test_a_published_single_run_report_prints_the_thesis_values(folder):
     table = folder.name
     assert (EXPERIMENTS / f"{table}.yaml").exists(), f"{folder}: conf/experiment/{table}.yaml is gone"
     assert (folder / "report.md").exists()
-    if table == "fig5_1":
+    if table in ("fig5_1", "fig4_2"):
         assert (folder / "report.png").read_bytes()[:4] == b"\x89PNG"
     with open(folder / "report.csv", newline="") as f:
         rows = list(csv.DictReader(f))

@@ -113,7 +113,7 @@ def test_cli(tmp_path):
 
 def test_a_game_table_report_has_its_provenance_and_publishes(tmp_path):
     from spacemarl.report.__main__ import main as report_main
-    from spacemarl.report.game_report import write
+    from spacemarl.report.run_report import write
 
     run = tmp_path / "run"
     text = experiments.table5_3(run)
@@ -125,8 +125,8 @@ def test_a_game_table_report_has_its_provenance_and_publishes(tmp_path):
     assert report_main([str(run), "--publish", str(tmp_path / "docs"), "--quiet"]) == 0
     assert (tmp_path / "docs" / "table5_3" / "report.md").read_text() == md
     assert not (tmp_path / "docs" / "table5_3" / "report.png").exists()  # table 5.3 has no figure
-    with pytest.raises(ValueError, match="'table5_9' is not a game table; valid: table5_3"):
+    with pytest.raises(ValueError, match="'table5_9' is not a single-run experiment; valid: fig4_2, table5_3"):
         write(run, "table5_9", 1.0)
     assert report_main([str(run), "--table", "table3_3", "--quiet"]) == 2  # a game dir is no sweep
-    (run / "game_report.json").write_text("{not json")
+    (run / "run_report.json").write_text("{not json")
     assert report_main([str(run), "--quiet"]) == 2

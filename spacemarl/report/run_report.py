@@ -1,8 +1,9 @@
-"""Reports of the chapter-5 game experiments (``+experiment=table5_3 | table5_6 | table5_8 | fig5_1``):
-the experiment's own table (``<name>.md`` / ``.csv`` / ``.png``) behind the provenance header of the
-training tables (the command, the commit, the machine, the wall time), as ``report.md``, ``report.csv``
-and ``report.png`` in the run directory, so that ``python -m spacemarl.report <run_dir> --publish
-docs/results`` publishes them as it does the training tables (issue 17).
+"""Reports of the single-run experiments: the chapter-5 game tables (``+experiment=table5_3 | table5_6 |
+table5_8 | fig5_1``) and Figure 4.2 (``+experiment=fig4_2``, one training run and its attention figure).
+Each experiment writes its own table (``<name>.md`` / ``.csv`` / ``.png``) into its run directory; this
+puts them behind the provenance header of the training tables (the command, the commit, the machine,
+the wall time) as ``report.md``, ``report.csv`` and ``report.png``, so that ``python -m spacemarl.report
+<run_dir> --publish docs/results`` publishes them as it does the training tables (issue 17).
 """
 from __future__ import annotations
 
@@ -13,11 +14,13 @@ from pathlib import Path
 from spacemarl.report.provenance import format_hours, sitting
 from spacemarl.utils.io import atomic_write
 
-GAME_TABLES = {"table5_3": "Table 5.3: one-shot game, the mixed equilibrium against F/G",
+RUN_REPORTS = {"fig4_2": "Figure 4.2: the graph transformer's attention at three decision times",
+               "table5_3": "Table 5.3: one-shot game, the mixed equilibrium against F/G",
                "table5_6": "Tables 5.6-5.7: EKF tracking by the Haystack radar",
                "table5_8": "Table 5.8: repeated game, the recommended strategies",
                "fig5_1": "Figure 5.1: the one-shot equilibrium over G, H and theta"}
-MARKER = "game_report.json"  # names the game table of a run directory
+GAME_TABLES = ("table5_3", "table5_6", "table5_8", "fig5_1")  # the chapter-5 ones (no training)
+MARKER = "run_report.json"  # names the experiment of a run directory
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -27,12 +30,12 @@ def _write(path: Path, data: bytes) -> None:
 def write(run_dir: str | Path, name: str, wall_s: float, argv: list[str] | None = None) -> Path:
     """Wrap the outputs ``name`` wrote into ``run_dir`` as report.md / .csv / .png with the provenance
     header of this process (``argv``: its command line); returns report.md's path."""
-    if name not in GAME_TABLES:
-        raise ValueError(f"{name!r} is not a game table; valid: {', '.join(GAME_TABLES)}")
+    if name not in RUN_REPORTS:
+        raise ValueError(f"{name!r} is not a single-run experiment; valid: {', '.join(RUN_REPORTS)}")
     run_dir = Path(run_dir)
     s = sitting(argv)
     s["started"] = time.strftime("%Y-%m-%d %H:%M:%S %Z", time.localtime(time.time() - wall_s))
-    header = [f"# {GAME_TABLES[name]}", "",
+    header = [f"# {RUN_REPORTS[name]}", "",
               f"Sitting: `{s['command']}`; commit `{s['commit']}`; machine {s['machine']}; started {s['started']}.  ",
               f"Wall time: {format_hours(wall_s)}.", ""]
     body = (run_dir / f"{name}.md").read_text()
@@ -48,7 +51,7 @@ def write(run_dir: str | Path, name: str, wall_s: float, argv: list[str] | None 
 
 
 def read(run_dir: str | Path) -> dict | None:
-    """``{"table", "report"}`` of a game run directory (what :func:`spacemarl.report.publish` takes), or
+    """``{"table", "report"}`` of a single-run experiment's directory (what :func:`spacemarl.report.publish` takes), or
     None when ``run_dir`` is not one."""
     marker = Path(run_dir) / MARKER
     if not marker.exists():
@@ -56,9 +59,9 @@ def read(run_dir: str | Path) -> dict | None:
     try:
         table = json.loads(marker.read_text())["table"]
     except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{marker} is not a game report marker ({e}); rerun the game table into {run_dir}") from e
+        raise ValueError(f"{marker} is not a run report marker ({e}); rerun the experiment into {run_dir}") from e
     report = Path(run_dir) / "report.md"
-    if table not in GAME_TABLES or not report.exists():
-        raise ValueError(f"{marker} names {table!r} but {report} is missing or the table is unknown "
-                         f"(game tables: {', '.join(GAME_TABLES)}); rerun the game table into {run_dir}")
+    if table not in RUN_REPORTS or not report.exists():
+        raise ValueError(f"{marker} names {table!r} but {report} is missing or the experiment is unknown "
+                         f"(single-run experiments: {', '.join(RUN_REPORTS)}); rerun it into {run_dir}")
     return {"table": table, "report": str(report)}
