@@ -337,3 +337,14 @@ def test_method_gcs_composes():
     assert c.algorithm.name == "gcs" and c.model.name == "mlp" and c.model.feature_normalization
     assert c.env.info_mode == "global"
     assert (c.algorithm.gat_heads, c.algorithm.gat_layers, c.algorithm.decoder_hidden) == (4, 4, 64)
+
+
+def test_parallel_actor_critic_is_the_same_update_bit_for_bit(tmp_path):
+    """GCS's actor side carries the generator's loss and its dropout draws: on two threads the update is the
+    one-thread update, bit for bit (parameters and statistics)."""
+    (one, data), (two, _) = (_collected(tmp_path / str(p), parallel_actor_critic=p) for p in (False, True))
+    s_one, s_two = one.update(data.clone()), two.update(data.clone())
+    assert s_one == s_two
+    for p, q in zip([*one.actors.parameters(), *one.critics.parameters()],
+                    [*two.actors.parameters(), *two.critics.parameters()]):
+        assert torch.equal(p, q)
