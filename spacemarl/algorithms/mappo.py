@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor, wait
 import functools
+import os
 from dataclasses import asdict, dataclass
 from typing import Any, Optional
 
@@ -65,10 +66,11 @@ class MAPPOConfig(AlgorithmConfig):
     # The same update on the fast paths (module docstring); false: the reference implementation.
     fast_update: bool = True
     # true: each update step runs the critic's loss and backward on a second thread while the actor's
-    # run on this one, each with half of torch's intra-op threads (exact: the same gradients bit for bit).
+    # run on this one, each with half of torch's intra-op threads (the same gradients as one thread after
+    # the other on half the threads, bit for bit; against all threads, to float rounding).
     # Measured end to end on 2 cores (benchmarks/train_throughput.py): 1.20x for spacemarl N = 3 with
     # the other core busy, 0.97-1.08x on a quiet host (rmappo 0.94x). false: one after the other on
-    # all threads. None: true when torch has >= 2 threads.
+    # all threads. None: true on the fast path (fast_update) when torch has >= 2 threads.
     parallel_actor_critic: Optional[bool] = None
     # true: learn from each agent's own decisions only (the env's active & valid masks: storage at
     # decision times, GAE per decision, masked losses, GRU steps at decisions; AsyncCoMARL, SPEC 7).
@@ -79,13 +81,16 @@ class MAPPOConfig(AlgorithmConfig):
     decision_masks: Optional[bool] = None
 
 
-SYNCHRONOUS = ("spacemarl", "rmappo")
+SYNCHRONOUS = ("spacemarl", "rmappo")  # decision_masks=None: every agent live at every step
 
 
 @functools.cache
 def _second_thread() -> ThreadPoolExecutor:
     """The process's one worker thread for ``parallel_actor_critic`` (created on first use)."""
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="critic-update")  # decision_masks=None: every agent live at every step
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="critic-update")
+
+
+os.register_at_fork(after_in_child=_second_thread.cache_clear)  # a forked child has no worker thread
 
 
 def decides_on_masks(a: MAPPOConfig) -> bool:
@@ -202,8 +207,9 @@ class MAPPO(Algorithm):
         two_threads = self._two_threads(threads)
         stats: dict[str, float] = {}
         count = 0
+        side_threads = max(1, threads // 2)
         if two_threads:  # the two sides split torch's intra-op threads
-            torch.set_num_threads(max(1, threads // 2))
+            torch.set_num_threads(side_threads)
         try:
             for _ in range(a.ppo_epochs):
                 perm = torch.randperm(chunks.shape[0], generator=self.minibatch_gen).to(data.device)
@@ -211,7 +217,7 @@ class MAPPO(Algorithm):
                     mb = chunks if whole else chunks[idx]
                     h0 = {g: chunk_h[g] if whole else chunk_h[g][idx] for g in self.groups}
                     self.optimizer.zero_grad(set_to_none=True)
-                    parts = self._losses_and_gradients(mb, h0, two_threads)
+                    parts = self._losses_and_gradients(mb, h0, side_threads if two_threads else 0)
                     grad_norm = [nn.utils.clip_grad_norm_(ps, a.max_grad_norm) for ps in clip_groups][0]
                     self.optimizer.step()
                     parts["grad_norm"] = grad_norm.detach()
@@ -222,13 +228,15 @@ class MAPPO(Algorithm):
             torch.set_num_threads(threads)
         return {k: v / count for k, v in stats.items()}
 
-    def _losses_and_gradients(self, mb: TensorDict, h0: dict[str, torch.Tensor], two_threads: bool
+    def _losses_and_gradients(self, mb: TensorDict, h0: dict[str, torch.Tensor], side_threads: int
                               ) -> dict[str, torch.Tensor]:
         """Every group's actor and critic losses on ``mb`` and their backward passes; returns the detached parts.
 
-        ``two_threads``: the critic side runs on a second thread while this one runs the actor side. The
-        two share no parameter (``_two_threads``), so every gradient is the one backward of the summed
-        loss gives, bit for bit; torch releases the GIL inside its kernels, so the sides overlap.
+        ``side_threads`` > 0: the critic side runs on a second thread, with that many intra-op threads,
+        while this one runs the actor side. The two share no parameter (``_two_threads``), so every
+        gradient is the one backward of the summed loss gives on ``side_threads`` threads, bit for bit
+        (against all threads: to float rounding, as any change of thread count); torch releases the
+        GIL inside its kernels, so the sides overlap.
         """
         def side(losses) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
             total, parts = 0.0, {}
@@ -244,9 +252,11 @@ class MAPPO(Algorithm):
             return side(lambda: [self._actor_loss(mb, g) for g in self.groups])
 
         def critic_side():
+            if side_threads:  # a worker thread keeps its own intra-op setting
+                torch.set_num_threads(side_threads)
             return side(lambda: [self._critic_loss(mb, g, h0[g]) for g in self.groups])
 
-        if two_threads:
+        if side_threads:
             critic = _second_thread().submit(critic_side)
             try:
                 actor_total, actor_parts = actor_side()
@@ -265,8 +275,8 @@ class MAPPO(Algorithm):
         """Whether this update runs the actor and critic sides at once (``parallel_actor_critic``)."""
         actor = {id(p) for p in self.actors.parameters()}
         shared = [n for n, p in self.critics.named_parameters() if id(p) in actor]
-        if self.a.parallel_actor_critic is None:
-            return threads >= 2 and not shared
+        if self.a.parallel_actor_critic is None:  # the reference path (fast_update=false) stays one thread
+            return self.a.fast_update and threads >= 2 and not shared
         if self.a.parallel_actor_critic and shared:
             raise ConfigError(f"algorithm.parallel_actor_critic=true needs disjoint actor and critic parameters; "
                               f"shared: {shared[:3]}; set algorithm.parallel_actor_critic=false or null")

@@ -211,7 +211,8 @@ def write(run_dir: str | Path, path: str | Path | None = None, agent: int = 0) -
 
 
 def write_tables(run_dir: Path, rec: dict[str, Any]) -> None:
-    """``fig4_2.csv`` (the attention weights at the figure's decision times: tau, step, layer, node, weight)
+    """``fig4_2.csv`` (the attention weights at the figure's decision times: tau, step, layer, node, whether
+    the node is a neighbour, weight)
     and ``fig4_2.md`` (the run's final evaluation and the readout layer's weights) into ``run_dir``."""
     import csv
     import io
@@ -232,7 +233,8 @@ def write_tables(run_dir: Path, rec: dict[str, Any]) -> None:
                                 f"{float(s['attention'][layer, j]):.4f}"])
     atomic_write(run_dir / "fig4_2.csv", lambda tmp: Path(tmp).write_text(buf.getvalue()), suffix=".csv")
     lines = [f"Agent {k}'s attention at its first, middle and last decision of one greedy evaluation episode "
-             f"(thesis: tau = 0, 6, 18); figure: report.png, every layer's weights: report.csv.", ""]
+             f"(thesis: tau = 0, 6, 18); figure: fig4_2.png (report.png in the published report), every "
+             "layer's weights: fig4_2.csv (report.csv).", ""]
     summary = run_dir / "summary.json"
     if summary.exists():
         s = json.loads(summary.read_text())

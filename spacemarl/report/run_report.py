@@ -21,6 +21,7 @@ RUN_REPORTS = {"fig4_2": "Figure 4.2: the graph transformer's attention at three
                "fig5_1": "Figure 5.1: the one-shot equilibrium over G, H and theta"}
 GAME_TABLES = ("table5_3", "table5_6", "table5_8", "fig5_1")  # the chapter-5 ones (no training)
 MARKER = "run_report.json"  # names the experiment of a run directory
+OLD_MARKER = "game_report.json"  # its name before fig4_2 had a report (run directories of earlier commits)
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -55,7 +56,9 @@ def read(run_dir: str | Path) -> dict | None:
     None when ``run_dir`` is not one."""
     marker = Path(run_dir) / MARKER
     if not marker.exists():
-        return None
+        marker = Path(run_dir) / OLD_MARKER
+        if not marker.exists():
+            return None
     try:
         table = json.loads(marker.read_text())["table"]
     except (ValueError, KeyError, TypeError) as e:

@@ -128,5 +128,8 @@ def test_a_game_table_report_has_its_provenance_and_publishes(tmp_path):
     with pytest.raises(ValueError, match="'table5_9' is not a single-run experiment; valid: fig4_2, table5_3"):
         write(run, "table5_9", 1.0)
     assert report_main([str(run), "--table", "table3_3", "--quiet"]) == 2  # a game dir is no sweep
+    (run / "run_report.json").rename(run / "game_report.json")  # a run directory of an earlier commit
+    assert report_main([str(run), "--quiet"]) == 0
+    (run / "game_report.json").rename(run / "run_report.json")
     (run / "run_report.json").write_text("{not json")
     assert report_main([str(run), "--quiet"]) == 2

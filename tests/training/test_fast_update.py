@@ -2,6 +2,7 @@
 algorithm.parallel_actor_critic: the actor and critic sides on two threads give the same update bit for bit."""
 from __future__ import annotations
 
+import threading
 from dataclasses import replace
 
 import pytest
@@ -106,9 +107,14 @@ def test_fast_update_equals_reference_for_two_groups(tmp_path):
 @pytest.mark.parametrize("env,model,chunk", [(EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph", 10),
                                              (ToyGroupsConfig(), "mlp", 5)], ids=["graph", "two-groups"])
 def test_parallel_actor_critic_is_the_same_update_bit_for_bit(tmp_path, env, model, chunk):
+    """On one thread per side (the suite's setting) the two-thread update is the sequential one, bit for bit."""
     one, two = (_experiment(tmp_path, True, env, model, chunk, parallel) for parallel in (False, True))
     data = collect(one.env, one.algorithm.collection_policy(), 2, one.algorithm.stored_keys)
+    threads = []
+    critic_loss = two.algorithm._critic_loss
+    two.algorithm._critic_loss = lambda *a: threads.append(threading.current_thread().name) or critic_loss(*a)
     (l_one, g_one, s_one), (l_two, g_two, s_two) = _first_update(one, data), _first_update(two, data)
+    assert threads and all(t.startswith("critic-update") for t in threads)  # the critic ran on the worker
     assert l_one.keys() == l_two.keys() and len(g_one) == len(g_two) > 0
     for key in l_one:
         for k in l_one[key]:
@@ -118,6 +124,40 @@ def test_parallel_actor_critic_is_the_same_update_bit_for_bit(tmp_path, env, mod
     for p, q in zip([*one.algorithm.actors.parameters(), *one.algorithm.critics.parameters()],
                     [*two.algorithm.actors.parameters(), *two.algorithm.critics.parameters()]):
         assert torch.equal(p, q)  # after the whole update (2 epochs)
+
+
+def test_parallel_actor_critic_gradient_is_the_summed_loss_gradient(tmp_path):
+    """Against an independent reference: one backward of the summed actor + critic loss over the rollout."""
+    from tests.training.test_groups_and_masks import _gradients
+    ex = _experiment(tmp_path, True, EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2), "graph", 10, True)
+    data = collect(ex.env, ex.algorithm.collection_policy(), 2, ex.algorithm.stored_keys)
+    want = _gradients(ex.algorithm, data)
+    _, got, _ = _first_update(ex, data)
+    assert len(got) == len(want) > 0 and any(float(w.abs().max()) > 0 for w in want)
+    for a, b in zip(got, want):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_parallel_actor_critic_on_two_threads_equals_sequential_to_rounding(tmp_path):
+    """With 2 threads each side runs on 1: the sequential update on 2 threads agrees to float rounding."""
+    env = EnvConfig(info_mode="graph", n_agents=3, n_obstacles=2)
+    one, two = (_experiment(tmp_path, True, env, "graph", 10, parallel) for parallel in (False, True))
+    data = collect(one.env, one.algorithm.collection_policy(), 2, one.algorithm.stored_keys)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        (_, g_one, s_one), (_, g_two, s_two) = _first_update(one, data), _first_update(two, data)
+    finally:
+        torch.set_num_threads(before)
+    for a, b in zip(g_two, g_one):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+    for k in s_one:
+        assert s_two[k] == pytest.approx(s_one[k], rel=1e-5, abs=1e-7), k
+
+
+def test_the_reference_path_stays_on_one_thread(tmp_path):
+    ex = _experiment(tmp_path, False, EnvConfig(n_agents=2, n_obstacles=0), "mlp")
+    assert not ex.algorithm._two_threads(2)  # auto: fast_update=false is the sequential reference
 
 
 def test_parallel_actor_critic_restores_the_thread_count(tmp_path):
