@@ -59,14 +59,15 @@ def dispatch(cfg: RunConfig) -> dict:
         return {}
     if cfg.entry not in ("train", "fig4_2"):
         raise ConfigError(f"entry={cfg.entry!r} is not valid; choose train, fig4_2, report.table3_1 or game.<table>")
+    from spacemarl.report.provenance import sitting
     from spacemarl.training.train import train
-    start = time.perf_counter()
+    start, started = time.perf_counter(), sitting() if cfg.entry == "fig4_2" else None
     summary = train(cfg)
     if cfg.entry == "fig4_2":  # +experiment=fig4_2: train, then draw the figure from the run's checkpoint
         from spacemarl.report import fig4_2, run_report
         summary["figure"] = fig4_2.write(Path(cfg.run_dir))
         print(f"figure: {summary['figure']}")
-        print(f"report: {run_report.write(cfg.run_dir, 'fig4_2', time.perf_counter() - start)}")
+        print(f"report: {run_report.write(cfg.run_dir, 'fig4_2', time.perf_counter() - start, started=started)}")
     return summary
 
 

@@ -28,14 +28,17 @@ def _write(path: Path, data: bytes) -> None:
     atomic_write(path, lambda tmp: Path(tmp).write_bytes(data), suffix=path.suffix)
 
 
-def write(run_dir: str | Path, name: str, wall_s: float, argv: list[str] | None = None) -> Path:
+def write(run_dir: str | Path, name: str, wall_s: float, argv: list[str] | None = None,
+          started: dict | None = None) -> Path:
     """Wrap the outputs ``name`` wrote into ``run_dir`` as report.md / .csv / .png with the provenance
-    header of this process (``argv``: its command line); returns report.md's path."""
+    header of this process (``argv``: its command line; ``started``: its :func:`sitting` taken when the
+    experiment began, so that a long run names the commit it started on); returns report.md's path."""
     if name not in RUN_REPORTS:
         raise ValueError(f"{name!r} is not a single-run experiment; valid: {', '.join(RUN_REPORTS)}")
     run_dir = Path(run_dir)
-    s = sitting(argv)
-    s["started"] = time.strftime("%Y-%m-%d %H:%M:%S %Z", time.localtime(time.time() - wall_s))
+    s = dict(started) if started is not None else sitting(argv)
+    if started is None:
+        s["started"] = time.strftime("%Y-%m-%d %H:%M:%S %Z", time.localtime(time.time() - wall_s))
     header = [f"# {RUN_REPORTS[name]}", "",
               f"Sitting: `{s['command']}`; commit `{s['commit']}`; machine {s['machine']}; started {s['started']}.  ",
               f"Wall time: {format_hours(wall_s)}.", ""]
