@@ -85,6 +85,7 @@ class CellResult:
     values: list[float] = field(default_factory=list)
     seeds_ok: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)  # "seed 1: failed (...)"
+    undefined: list[str] = field(default_factory=list)  # seeds whose value is undefined (nan: e.g. 0 / 0)
     expected: int = 0
     thesis: str | None = None
 
@@ -93,7 +94,7 @@ class CellResult:
         if self.expected == 0:
             return "not run"
         if not self.values:
-            return "failed"
+            return "undefined" if self.undefined and not self.problems else "failed"
         return "partial" if self.problems else "ok"
 
     @property
@@ -114,9 +115,13 @@ class CellResult:
             return "not run"
         if self.state == "failed":
             return "**FAILED**"
+        if self.state == "undefined":
+            return "undefined"
         s = fmt.format(self.mean)
         if len(self.values) > 1:
             s += " ± " + fmt.format(self.std).rstrip("%")
+        if self.undefined:
+            s += f" ({len(self.values)} of {len(self.values) + len(self.undefined)} seeds defined)"
         if self.problems:
             s += f" ({len(self.values)}/{self.expected} seeds, **{len(self.problems)} FAILED**)"
         return s
@@ -138,6 +143,9 @@ def evaluate_entry(entry: Entry, jobs: list[Job]) -> CellResult:
             value = float(entry.value({name: js[-1] for name, js in per.items()}))
         except Exception as e:  # noqa: BLE001 - a cell whose outputs lack a field is a failed cell, shown
             res.problems.append(f"seed {seed}: could not compute ({type(e).__name__}: {e})")
+            continue
+        if math.isnan(value):  # the table's own definition gives no value here (e.g. a ratio over 0)
+            res.undefined.append(seed)
             continue
         res.values.append(value)
         res.seeds_ok.append(seed)

@@ -333,7 +333,7 @@ def _table4_4() -> Table:
     return Table("table4_4", "Table 4.4: percent improvement of AsyncCoMARL over the MARL variant without the graph "
                              "transformer (n = 10; rows: at most k agents active at a step)", entries,
                  [CH4_NOTE, "Percent improvement: 100 (MARL - ours) / MARL for #col, 100 (ours - MARL) / MARL for S%, "
-                            "per seed; nan where MARL's value is 0. Columns marked (ours) are the values behind them."])
+                            "per seed; undefined where MARL's value is 0. Columns marked (ours) are the values behind them."])
 
 
 def _table4_5() -> Table:

@@ -200,3 +200,28 @@ def test_publish_copies_the_report_files_only(tmp_path):
     dest = tmp_path / "docs" / "table3_3"
     assert sorted(p.name for p in dest.iterdir()) == ["report.csv", "report.md", "report.png"]
     assert (dest / "report.csv").read_bytes() == (sweep / "report.csv").read_bytes()
+
+
+def test_a_cell_whose_definition_gives_no_value_is_undefined_not_ok():
+    """Table 4.4's percent improvement over a MARL value of 0 is 0 / 0: such a seed is undefined, the cell
+    says so (and its status in the CSV), and the seeds that have a value still make the mean."""
+    import math
+
+    from spacemarl.report import evaluate_entry
+    from spacemarl.report.collect import Job
+    from spacemarl.report.tables import Entry
+
+    def job(seed, s):
+        return Job([f"seed={seed}"], status="ok", summary={"final_eval": {"success_rate": s}})
+
+    def ratio(jobs):
+        s = jobs["x"].summary["final_eval"]["success_rate"]
+        return 1.0 / s if s else math.nan
+
+    entry = Entry("2", "S%", {"x": {}}, ratio, "{:.1f}")
+    none = evaluate_entry(entry, [job(0, 0.0), job(1, 0.0)])
+    assert (none.state, none.text(), none.values) == ("undefined", "undefined", [])
+    some = evaluate_entry(entry, [job(0, 0.0), job(1, 0.5)])
+    assert some.state == "ok" and some.values == [2.0] and some.text() == "2.0 (1 of 2 seeds defined)"
+    failed = evaluate_entry(entry, [Job(["seed=0"], status="failed", summary=None)])
+    assert failed.state == "failed"

@@ -241,7 +241,7 @@ def test_table4_2_and_4_4_cells(tmp_path):
     sweep = tmp_path / "t44"
     run_table("table4_4", sweep, "env.max_active=2", "env.n_agents=4", fast=CH4_FAST)
     rows = {(r["row"], r["column"]): r["status"] for r in report_rows(sweep)}
-    assert rows[("2", "# col")] in ("ok", "failed") and rows[("3", "S%")] == "not run"
+    assert rows[("2", "# col")] in ("ok", "failed", "undefined") and rows[("3", "S%")] == "not run"
     marl = yaml.safe_load((job(sweep, "method=asynccomarl_marl") / ".hydra" / "config.yaml").read_text())
     assert (marl["model"]["graph_encoder"], marl["env"]["max_active"]) == ("mean", 2)
 
