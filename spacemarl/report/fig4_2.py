@@ -186,9 +186,12 @@ def attention_figure(policy: Any, env_cfg: Any, path: str, seed: int, agent: int
     graph_actor(policy, "policy")
     env = build_env(env_cfg, num_envs=1, seed=seed)
     rec = record_episode(policy, env, agent)
+    return draw(path, rec, title or default_title(env_cfg, agent))
+
+
+def default_title(env_cfg: Any, agent: int) -> str:
     family = "async " if hasattr(env_cfg, "mu_max") else ""
-    return draw(path, rec, title or f"Attention of agent {agent}, {family}{env_cfg.dynamics} {env_cfg.task}, "
-                                    f"N = {env_cfg.n_agents} (figure 4.2)")
+    return f"Attention of agent {agent}, {family}{env_cfg.dynamics} {env_cfg.task}, N = {env_cfg.n_agents} (figure 4.2)"
 
 
 def write(run_dir: str | Path, path: str | Path | None = None, agent: int = 0) -> str:
@@ -202,9 +205,7 @@ def write(run_dir: str | Path, path: str | Path | None = None, agent: int = 0) -
     out = str(check_path(str(path or run_dir / FIGURE_NAME)))
     graph_actor(policy, str(run_dir))
     rec = record_episode(policy, build_env(ck_env, num_envs=1, seed=ck["config"]["eval_seed"]), agent)
-    family = "async " if hasattr(ck_env, "mu_max") else ""
-    draw(out, rec, f"Attention of agent {agent}, {family}{ck_env.dynamics} {ck_env.task}, N = {ck_env.n_agents} "
-                   "(figure 4.2)")
+    draw(out, rec, default_title(ck_env, agent))
     if path is None:
         write_tables(run_dir, rec)
     return out
