@@ -86,6 +86,7 @@ class CellResult:
     seeds_ok: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)  # "seed 1: failed (...)"
     undefined: list[str] = field(default_factory=list)  # seeds whose value is undefined (nan: e.g. 0 / 0)
+    incomplete: list[str] = field(default_factory=list)  # seeds whose jobs are still running or were interrupted
     expected: int = 0
     thesis: str | None = None
 
@@ -94,8 +95,10 @@ class CellResult:
         if self.expected == 0:
             return "not run"
         if not self.values:
-            return "undefined" if self.undefined and not self.problems else "failed"
-        return "partial" if self.problems else "ok"
+            if self.problems:
+                return "failed"
+            return "incomplete" if self.incomplete else "undefined"
+        return "partial" if self.problems or self.incomplete else "ok"
 
     @property
     def mean(self) -> float:
@@ -117,6 +120,8 @@ class CellResult:
             return "**FAILED**"
         if self.state == "undefined":
             return "undefined"
+        if self.state == "incomplete":
+            return "*incomplete*"
         s = fmt.format(self.mean)
         if len(self.values) > 1:
             s += " ± " + fmt.format(self.std).rstrip("%")
@@ -124,6 +129,8 @@ class CellResult:
             s += f" ({len(self.values)} of {len(self.values) + len(self.undefined)} seeds defined)"
         if self.problems:
             s += f" ({len(self.values)}/{self.expected} seeds, **{len(self.problems)} FAILED**)"
+        if self.incomplete:
+            s += f" ({len(self.values)}/{self.expected} seeds, {len(self.incomplete)} incomplete)"
         return s
 
 
@@ -137,7 +144,11 @@ def evaluate_entry(entry: Entry, jobs: list[Job]) -> CellResult:
         bad = [f"{name}: {'missing' if not js else js[-1].status}" for name, js in per.items()
                if not js or not js[-1].ok]
         if bad:
-            res.problems.append(f"seed {seed}: " + ", ".join(bad))
+            running = all(js and js[-1].status == "incomplete" for js in per.values() if not js or not js[-1].ok)
+            if running:  # no summary and no error yet: not a failure, a job still running or interrupted
+                res.incomplete.append(seed)
+            else:
+                res.problems.append(f"seed {seed}: " + ", ".join(bad))
             continue
         try:
             value = float(entry.value({name: js[-1] for name, js in per.items()}))
@@ -257,14 +268,14 @@ def plot_bars(table: Table, results: list[CellResult], path: Path) -> None:
                 ours.append(r.mean if r is not None and r.values else math.nan)
                 err.append(0.0 if r is None or math.isnan(r.std) else r.std)
                 thesis.append(parse_printed(r.thesis) if r is not None else math.nan)
-                failed.append(r is not None and r.state == "failed")
+                failed.append(r.state.upper() if r is not None and r.state in ("failed", "incomplete") else "")
             x = [i + (2 * gi) * width - 0.4 + width / 2 for i in range(len(cols))]
             lab = f"{group} " if group else ""
             ax.bar(x, ours, width, yerr=err, capsize=2, label=f"{lab}ours")
             ax.bar([v + width for v in x], thesis, width, alpha=0.45, hatch="//", label=f"{lab}thesis")
             for xi, f in zip(x, failed):
                 if f:
-                    ax.text(xi, 0, "FAILED", rotation=90, color="red", ha="center", va="bottom", fontsize=7)
+                    ax.text(xi, 0, f, rotation=90, color="red", ha="center", va="bottom", fontsize=7)
         ax.set_xticks(range(len(cols)))
         ax.set_xticklabels(cols, rotation=30 if max(len(c) for c in cols) > 6 else 0, ha="right", fontsize=7)
         ax.set_title(metric, fontsize=9)
@@ -359,7 +370,7 @@ def write_report(sweep_dir: str | Path, table: str | None = None) -> dict:
         plot_bars(spec, results, sweep_dir / "report.png")
     failed = [j for j in jobs if not j.ok]
     return {"table": name, "report": str(sweep_dir / "report.md"), "jobs": len(jobs), "failed_jobs": len(failed),
-            "failed_cells": sum(r.state in ("failed", "partial") for r in results), "markdown": md}
+            "failed_cells": sum(r.state in ("failed", "partial", "incomplete") for r in results), "markdown": md}
 
 
 REPORT_FILES = ("report.md", "report.csv", "report.png")

@@ -42,7 +42,7 @@ def test_a_published_report_matches_its_table_and_the_thesis(folder):
         assert (r["row"], r["column"]) in entries, f"{folder}: cell {r['row']!r} / {r['column']!r} is no longer a cell"
         thesis = printed.get(r["row"], {}).get(r["column"])
         assert r["thesis"] == ("" if thesis is None else thesis), f"{folder}: {r['row']} / {r['column']}"
-        assert r["status"] in ("ok", "partial", "failed", "not run", "undefined"), r
+        assert r["status"] in ("ok", "partial", "failed", "incomplete", "not run", "undefined"), r
         if r["status"] in ("ok", "partial"):
             assert float(r["ours_mean"]) == float(r["ours_mean"]), r  # a number, not nan
     check_provenance(folder)

@@ -1,5 +1,5 @@
-"""Report unit tests on hand-built sweep directories: failed, incomplete and missing cells are
-shown as failed, a rerun cell appears, thesis values cover every printed cell, eqs 3.11-3.12."""
+"""Report unit tests on hand-built sweep directories: failed and missing cells are shown as failed,
+a cell still running (or interrupted) as incomplete, a rerun cell appears, thesis values cover every printed cell, eqs 3.11-3.12."""
 import csv
 import os
 import json
@@ -225,3 +225,24 @@ def test_a_cell_whose_definition_gives_no_value_is_undefined_not_ok():
     assert some.state == "ok" and some.values == [2.0] and some.text() == "2.0 (1 of 2 seeds defined)"
     failed = evaluate_entry(entry, [Job(["seed=0"], status="failed", summary=None)])
     assert failed.state == "failed"
+
+
+def test_a_cell_still_running_is_incomplete_not_failed(tmp_path):
+    """A job with neither summary nor error (running, or killed) is not a failure: its cell says
+    incomplete, in the table, the CSV and the count of unfinished cells; beside a finished seed it is
+    partial; beside a failed or missing job it stays failed."""
+    sweep = tmp_path / "sweep"
+    base = ["+experiment=table3_3", "budget=smoke"]
+    make_job(sweep, base + ["env.inclination_deg=0", "seed=0"])  # running
+    make_job(sweep, base + ["env.inclination_deg=28", "seed=0"], fe(5.0))
+    make_job(sweep, base + ["env.inclination_deg=28", "seed=1"])  # running
+    make_job(sweep, base + ["env.inclination_deg=45", "seed=0"])  # running
+    make_job(sweep, base + ["env.inclination_deg=45", "seed=1"], error="RuntimeError: boom")
+    out = write_report(sweep)
+    r = rows(sweep)
+    assert r[("Average reward", "0°")]["status"] == "incomplete"
+    assert r[("Average reward", "28°")]["status"] == "partial" and float(r[("Average reward", "28°")]["ours_mean"]) == 5.0
+    assert r[("Average reward", "45°")]["status"] == "failed"
+    md = out["markdown"]
+    assert "*incomplete*" in md and "1/2 seeds, 1 incomplete" in md
+    assert out["failed_cells"] == sum(1 for v in r.values() if v["status"] in ("incomplete", "partial", "failed"))
