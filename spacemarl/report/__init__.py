@@ -121,7 +121,7 @@ class CellResult:
         if self.state == "undefined":
             return "undefined"
         if self.state == "incomplete":
-            return "*incomplete*"
+            return "incomplete"
         s = fmt.format(self.mean)
         if len(self.values) > 1:
             s += " ± " + fmt.format(self.std).rstrip("%")

@@ -244,5 +244,5 @@ def test_a_cell_still_running_is_incomplete_not_failed(tmp_path):
     assert r[("Average reward", "28°")]["status"] == "partial" and float(r[("Average reward", "28°")]["ours_mean"]) == 5.0
     assert r[("Average reward", "45°")]["status"] == "failed"
     md = out["markdown"]
-    assert "*incomplete*" in md and "1/2 seeds, 1 incomplete" in md
+    assert "| incomplete · " in md and "1/2 seeds, 1 incomplete" in md
     assert out["failed_cells"] == sum(1 for v in r.values() if v["status"] in ("incomplete", "partial", "failed"))
