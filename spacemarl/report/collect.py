@@ -6,7 +6,8 @@ when the job starts). Its state:
 * ``ok``: ``summary.json`` exists and there is no ``error.txt``;
 * ``failed``: ``error.txt`` exists (written by :class:`spacemarl.report.callback.ReportCallback`
   when the job raised);
-* ``incomplete``: neither (the job was killed, interrupted, or is still running);
+* ``failed`` too: neither, but the callback recorded the job as completed (``status.json``);
+* ``incomplete``: neither otherwise (the job was killed, interrupted, or is still running);
 * ``missing``: listed in the sweep manifest (``sweep_manifest.json``, every job the sweep or a
   later rerun into the same directory asked for) but no directory exists.
 """
@@ -87,10 +88,22 @@ def _read_job(path: Path) -> Job:
             job.status = "ok"
         except (OSError, json.JSONDecodeError) as e:
             job.status, job.error = "failed", f"summary.json unreadable: {e}"
+    elif _recorded_status(path) == "completed":
+        job.status = "failed"
+        job.error = f"the job completed ({STATUS_FILE}) but left no summary.json"
     else:
         job.status = "incomplete"
         job.error = "no summary.json and no error.txt: the job was interrupted, killed, or is still running"
     return job
+
+
+def _recorded_status(path: Path) -> str | None:
+    """The status the report callback last wrote for the job (running, failed, completed), if any."""
+    try:
+        with open(path / STATUS_FILE) as f:
+            return json.load(f).get("status")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
 
 
 def _hydra_overrides(hydra_yaml: Path) -> list[str]:

@@ -127,10 +127,15 @@ def test_table3_3_crashed_cell_rerun_alone(tmp_path):
     assert cfg["threads"] == 1 and cfg["pretrain_dynamics"] == "ground" and cfg["env"]["dynamics"] == "cw_j2"
     assert "joblib" in hyd["launcher"]["_target_"] and hyd["runtime"]["choices"]["hydra/launcher"] == "joblib"
     assert _cores() >= 1 and hyd["launcher"]["n_jobs"] in (_cores(), "${spacemarl_cores:}")
-    # the cell crashes (no summary.json): the report shows it failed
+    # the cell's summary is lost after it completed: the report shows it failed
     (cell / "summary.json").unlink()
     write_report(sweep)
     assert statuses(sweep, "90°") == {"failed"} and statuses(sweep, "0°") == {"ok"}
+    assert "env.inclination_deg=90" in (sweep / "report.md").read_text().split("Rerun")[-1]
+    # killed mid-run (the callback's last word was "running"): incomplete, and listed for a rerun too
+    (cell / "status.json").write_text(json.dumps({"status": "running"}))
+    write_report(sweep)
+    assert statuses(sweep, "90°") == {"incomplete"} and statuses(sweep, "0°") == {"ok"}
     assert "env.inclination_deg=90" in (sweep / "report.md").read_text().split("Rerun")[-1]
     # rerun that cell alone into the same sweep: the report (rewritten by the callback) includes it again
     run_table("table3_3", sweep, "env.inclination_deg=90", "resume=true")
