@@ -141,14 +141,12 @@ def evaluate_entry(entry: Entry, jobs: list[Job]) -> CellResult:
     res.expected = len(seeds)
     for seed in seeds:
         per = {name: [j for j in js if j.seed == seed] for name, js in chosen.items()}
-        bad = [f"{name}: {'missing' if not js else js[-1].status}" for name, js in per.items()
-               if not js or not js[-1].ok]
-        if bad:
-            running = all(js and js[-1].status == "incomplete" for js in per.values() if not js or not js[-1].ok)
-            if running:  # no summary and no error yet: not a failure, a job still running or interrupted
+        not_ok = {name: js[-1].status if js else "missing" for name, js in per.items() if not js or not js[-1].ok}
+        if not_ok:
+            if set(not_ok.values()) == {"incomplete"}:  # no summary, no error yet: running or interrupted
                 res.incomplete.append(seed)
             else:
-                res.problems.append(f"seed {seed}: " + ", ".join(bad))
+                res.problems.append(f"seed {seed}: " + ", ".join(f"{n}: {st}" for n, st in not_ok.items()))
             continue
         try:
             value = float(entry.value({name: js[-1] for name, js in per.items()}))
