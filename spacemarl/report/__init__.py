@@ -18,6 +18,7 @@ from pathlib import Path
 
 import yaml
 
+from spacemarl.report.carry import CARRIED_COLUMN, MARK, Carried, carry_into, provenance_lines, read_carried
 from spacemarl.report.collect import NON_CELL_KEYS, Job, collect_jobs, override_map, read_manifest
 from spacemarl.report.provenance import SITTINGS, header_lines
 from spacemarl.report.tables import TABLES, Entry, Table
@@ -89,6 +90,7 @@ class CellResult:
     incomplete: list[str] = field(default_factory=list)  # seeds whose jobs are still running or were interrupted
     expected: int = 0
     thesis: str | None = None
+    carried_from: str = ""  # the published report this cell was carried over from (spacemarl.report.carry)
 
     @property
     def state(self) -> str:
@@ -113,6 +115,9 @@ class CellResult:
         return math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
 
     def text(self) -> str:
+        return self._text() + (f" {MARK}" if self.carried_from else "")
+
+    def _text(self) -> str:
         fmt = self.entry.fmt
         if self.state == "not run":
             return "not run"
@@ -169,13 +174,15 @@ def _ordered(items):
     return list(dict.fromkeys(items))
 
 
-def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sweep_dir: Path) -> str:
+def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sweep_dir: Path,
+                    carried: Carried | None = None) -> str:
     cols = _ordered(r.entry.column for r in results)
     rows = _ordered(r.entry.row for r in results)
     by = {(r.entry.row, r.entry.column): r for r in results}
     walls = [float(j.summary["wall_time_s"]) for j in jobs if j.ok and j.summary and "wall_time_s" in j.summary]
     lines = [f"# {table.title}", "", f"Sweep: `{sweep_dir}`  ",
              *header_lines(read_manifest(sweep_dir).get(SITTINGS, []), walls), "",
+             *_carried_header(results, carried),
              "Each cell: ours, mean ± std over seeds (sample std; none with one seed), then *the thesis's value*.",
              ""]
     lines.append("| " + " | ".join(["", ""] + cols) + " |")
@@ -219,6 +226,14 @@ def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sw
     return "\n".join(lines) + "\n"
 
 
+def _carried_header(results: list[CellResult], carried: Carried | None) -> list[str]:
+    sources = _ordered(r.carried_from for r in results if r.carried_from)
+    if carried is None or not sources:
+        return []
+    lines = provenance_lines(carried, sources)
+    return [ln + "  " for ln in lines[:-1]] + lines[-1:] + [""]
+
+
 def rerun_command(job: Job, sweep_dir: Path) -> str:
     """The command that reruns ``job`` alone into ``sweep_dir``, with the launcher it ran under."""
     ov = [o for o in job.overrides if not o.startswith("hydra.sweep.dir=")]
@@ -231,13 +246,13 @@ def render_csv(table: Table, results: list[CellResult]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["table", "row", "column", "status", "ours_mean", "ours_std", "seeds_ok", "seeds_expected",
-                "seed_values", "thesis", "thesis_value", "problems"])
+                "seed_values", "thesis", "thesis_value", "problems", CARRIED_COLUMN])
     for r in results:
         w.writerow([table.name, r.entry.row, r.entry.column, r.state,
                     "" if not r.values else repr(r.mean), "" if math.isnan(r.std) else repr(r.std),
                     len(r.values), r.expected, ";".join(repr(v) for v in r.values),
                     "" if r.thesis is None else r.thesis, "" if r.thesis is None else repr(parse_printed(r.thesis)),
-                    " / ".join(r.problems)])
+                    " / ".join(r.problems), r.carried_from])
     return buf.getvalue()
 
 
@@ -343,8 +358,11 @@ def table_name(sweep_dir: Path, jobs: list[Job]) -> str:
                      f"one of {', '.join(TABLES)}); pass --table")
 
 
-def write_report(sweep_dir: str | Path, table: str | None = None) -> dict:
-    """Write report.md / report.csv / report.png into ``sweep_dir``; returns a short summary."""
+def write_report(sweep_dir: str | Path, table: str | None = None, carry_over: str | Path | None = None) -> dict:
+    """Write report.md / report.csv / report.png into ``sweep_dir``; returns a short summary.
+
+    ``carry_over``: a published report (``docs/results`` or ``docs/results/<table>``) whose cells fill
+    those this sweep did not run (:mod:`spacemarl.report.carry`)."""
     sweep_dir = Path(sweep_dir).resolve()
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"sweep directory {sweep_dir} does not exist")
@@ -357,9 +375,13 @@ def write_report(sweep_dir: str | Path, table: str | None = None) -> dict:
         r = evaluate_entry(e, jobs)
         r.thesis = values.get(e.row, {}).get(e.column)
         results.append(r)
+    carried = read_carried(carry_over, name, sweep_dir) if carry_over is not None else None
+    for r in results:
+        if carried is not None and r.state == "not run" and (r.entry.row, r.entry.column) in carried.cells:
+            carry_into(r, carried.cells[(r.entry.row, r.entry.column)])
     if spec.figure == "curves":  # a curve whose method this sweep did not run (e.g. fig3_3 without methods=all)
         results = [r for r in results if r.state != "not run"]
-    md = render_markdown(spec, results, jobs, sweep_dir)
+    md = render_markdown(spec, results, jobs, sweep_dir, carried)
     atomic_write_text(sweep_dir / "report.md", md)
     atomic_write_text(sweep_dir / "report.csv", render_csv(spec, results))
     if spec.figure == "curves":
@@ -368,7 +390,8 @@ def write_report(sweep_dir: str | Path, table: str | None = None) -> dict:
         plot_bars(spec, results, sweep_dir / "report.png")
     failed = [j for j in jobs if not j.ok]
     return {"table": name, "report": str(sweep_dir / "report.md"), "jobs": len(jobs), "failed_jobs": len(failed),
-            "failed_cells": sum(r.state in ("failed", "partial", "incomplete") for r in results), "markdown": md}
+            "failed_cells": sum(r.state in ("failed", "partial", "incomplete") for r in results),
+            "carried_cells": sum(bool(r.carried_from) for r in results), "markdown": md}
 
 
 REPORT_FILES = ("report.md", "report.csv", "report.png")

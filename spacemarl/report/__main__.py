@@ -1,5 +1,6 @@
-"""``python -m spacemarl.report <sweep dir> [--table NAME] [--publish DIR]``: (re)write report.md / .csv /
-.png; with ``--publish docs/results`` also copy them to ``docs/results/<table>/``."""
+"""``python -m spacemarl.report <sweep dir> [--table NAME] [--carry-over DIR] [--publish DIR]``: (re)write
+report.md / .csv / .png; with ``--carry-over docs/results`` fill the cells the sweep did not run from the
+published report; with ``--publish docs/results`` also copy them to ``docs/results/<table>/``."""
 from __future__ import annotations
 
 import argparse
@@ -15,6 +16,8 @@ def main(argv: list[str] | None = None) -> int:
                     "run directory of a single-run experiment (a chapter-5 game table, fig4_2)")
     ap.add_argument("--table", choices=sorted(TABLES), help="which table (default: read from the sweep)")
     ap.add_argument("--quiet", action="store_true", help="do not print the report")
+    ap.add_argument("--carry-over", metavar="DIR", help="fill the cells this sweep did not run from the report "
+                    "published in DIR (docs/results or docs/results/<table>), each marked; see spacemarl.report.carry")
     ap.add_argument("--publish", metavar="DIR", help="also copy the report files to DIR/<table>/ "
                     "(e.g. docs/results)")
     args = ap.parse_args(argv)
@@ -22,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         single = run_report.read(args.sweep_dir)
         if single is not None:  # a single-run experiment (chapter 5, figure 4.2): its report is written by the run
+            if args.carry_over is not None:
+                raise ValueError(f"--carry-over does not apply to {args.sweep_dir}: it holds the single-run "
+                                 f"experiment {single['table']}'s report, which has no cells to carry")
             if args.table is not None:
                 raise ValueError(f"--table {args.table} does not apply to {args.sweep_dir}: it holds the "
                                  f"single-run experiment {single['table']}'s report")
@@ -30,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
             if not args.quiet:
                 print(Path(single["report"]).read_text())
             return 0
-        out = write_report(args.sweep_dir, args.table)
+        out = write_report(args.sweep_dir, args.table, args.carry_over)
         if args.publish:
             print(f"published: {publish(out, args.publish)}", file=sys.stderr)
     except (FileNotFoundError, ValueError) as e:
@@ -38,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if not args.quiet:
         print(out["markdown"])
-    print(f"report: {out['report']} ({out['jobs']} jobs, {out['failed_jobs']} not ok)", file=sys.stderr)
+    carried = f", {out['carried_cells']} cells carried over" if out["carried_cells"] else ""
+    print(f"report: {out['report']} ({out['jobs']} jobs, {out['failed_jobs']} not ok{carried})", file=sys.stderr)
     return 1 if out["failed_jobs"] else 0
 
 

@@ -1,0 +1,89 @@
+"""Carrying cells over from a published report (spacemarl.report.carry): a cell the new sweep did not run
+keeps its published per-seed values and is marked; a cell the new sweep ran wins; the published report's
+provenance is quoted; republishing the same sweep is idempotent; a report of another table is refused."""
+import csv
+import json
+
+import pytest
+
+from spacemarl.report import write_report
+from spacemarl.report.__main__ import main as report_main
+from tests.experiments.test_report import fe, make_job, rows
+
+BASE = ["+experiment=table3_3", "budget=smoke"]
+
+
+def sweep_with(path, cells, command):
+    """A table3_3 sweep with one sitting; cells: {(inclination, seed): reward or 'error'}."""
+    for (inc, seed), reward in cells.items():
+        ov = BASE + [f"env.inclination_deg={inc}", f"seed={seed}"]
+        if reward == "error":
+            make_job(path, ov, error="Traceback ...\nRuntimeError: boom")
+        else:
+            make_job(path, ov, fe(reward))
+    sitting = {"command": command, "commit": "c0ffee", "machine": "2 cores, x86_64, Linux", "started": "then"}
+    (path / "sweep_manifest.json").write_text(json.dumps({"experiment": "table3_3", "jobs": [],
+                                                          "sittings": [sitting]}))
+    return path
+
+
+def test_cells_not_run_are_carried_over_marked_and_the_new_sweep_wins(tmp_path):
+    docs = tmp_path / "docs"
+    old = sweep_with(tmp_path / "old", {(0, 0): 10.0, (0, 1): 20.0, (28, 0): 7.0, (45, 0): "error", (45, 1): 3.0},
+                     "python -m spacemarl.run old-sitting")
+    assert report_main([str(old), "--quiet", "--publish", str(docs)]) == 1  # one job failed
+    new = sweep_with(tmp_path / "new", {(28, 0): 99.0, (54, 0): 4.0}, "python -m spacemarl.run new-sitting")
+
+    out = write_report(new, carry_over=docs)
+    r = rows(new)
+    reward = lambda inc: r[("Average reward", f"{inc}°")]  # noqa: E731
+    assert reward(0)["status"] == "ok" and reward(0)["seed_values"] == "10.0;20.0"
+    assert float(reward(0)["ours_mean"]) == 15.0 and reward(0)["carried_from"] == str(docs / "table3_3")
+    assert reward(28)["seed_values"] == "99.0" and reward(28)["carried_from"] == ""  # the new sweep's own cell
+    assert reward(54)["seed_values"] == "4.0" and reward(54)["carried_from"] == ""
+    assert reward(45)["status"] == "partial" and "seed 0: " in reward(45)["problems"]  # its failure is carried too
+    assert out["carried_cells"] == sum(1 for v in r.values() if v["carried_from"])
+    md = out["markdown"]
+    line = next(ln for ln in md.splitlines() if ln.startswith("| ") and "Average reward" in ln)
+    assert "| 15.00 ± 7.07 † · *170.10* | 99.00 · *166.33* |" in line, line
+    assert "Cells marked † are carried over" in md and "> Sitting: `python -m spacemarl.run old-sitting`" in md
+    assert "Sitting: `python -m spacemarl.run new-sitting`" in md
+    # republishing the new sweep, carrying over from what it published itself, changes nothing
+    assert report_main([str(new), "--quiet", "--carry-over", str(docs), "--publish", str(docs)]) == 0
+    first_csv, first_md = (new / "report.csv").read_text(), (new / "report.md").read_text()
+    assert report_main([str(new), "--quiet", "--carry-over", str(docs), "--publish", str(docs)]) == 0
+    assert (new / "report.csv").read_text() == first_csv and (new / "report.md").read_text() == first_md
+    assert first_md.count("old-sitting") == 1 and first_md.count("new-sitting") == 1
+    # a third sweep carrying over from the merged report nests both provenances
+    third = sweep_with(tmp_path / "third", {(54, 1): 5.0}, "python -m spacemarl.run third-sitting")
+    md3 = write_report(third, carry_over=docs / "table3_3")["markdown"]
+    assert "> Sitting: `python -m spacemarl.run new-sitting`" in md3
+    assert "> > Sitting: `python -m spacemarl.run old-sitting`" in md3
+    with open(third / "report.csv", newline="") as f:
+        carried = {row["carried_from"] for row in csv.DictReader(f) if row["carried_from"]}
+    assert carried == {str(docs / "table3_3")}
+
+
+def test_an_incomplete_published_cell_is_not_carried(tmp_path):
+    docs = tmp_path / "docs"
+    old = sweep_with(tmp_path / "old", {(0, 0): 1.0}, "python -m spacemarl.run old")
+    make_job(old, BASE + ["env.inclination_deg=28", "seed=0"])  # killed: no summary, no error
+    report_main([str(old), "--quiet", "--publish", str(docs)])
+    assert rows(old)[("Average reward", "28°")]["status"] == "incomplete"
+    new = sweep_with(tmp_path / "new", {(54, 0): 4.0}, "python -m spacemarl.run new")
+    write_report(new, carry_over=docs)
+    assert rows(new)[("Average reward", "28°")]["status"] == "not run"
+    assert rows(new)[("Average reward", "0°")]["status"] == "ok"
+
+
+def test_carry_over_errors_name_the_bad_value(tmp_path):
+    new = sweep_with(tmp_path / "new", {(0, 0): 1.0}, "python -m spacemarl.run new")
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        write_report(new, carry_over=tmp_path / "nowhere")
+    other = tmp_path / "docs" / "table3_3"
+    other.mkdir(parents=True)
+    (other / "report.md").write_text("# t\n\nSweep: `x`\n\nEach cell: ...\n")
+    (other / "report.csv").write_text("table,row,column,status,ours_mean,ours_std,seeds_ok,seeds_expected,"
+                                      "seed_values,thesis,thesis_value,problems\ntable3_4,a,b,ok,1,,1,1,1,,,\n")
+    with pytest.raises(ValueError, match="table3_4, not of table3_3"):
+        write_report(new, carry_over=tmp_path / "docs")
