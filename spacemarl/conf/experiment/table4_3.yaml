@@ -4,7 +4,7 @@
 # Metrics f_comm (the pair channels that pass), T and S%; no collisions in this task. Methods:
 # spacemarl/report/tables.py TABLE4_3_METHODS; each adds itself there and to `method` below.
 #   python -m spacemarl.run +experiment=table4_3 budget=quick
-#   one cell: python -m spacemarl.run +experiment=table4_3 budget=quick method=maac seed=0
+#   one cell: python -m spacemarl.run +experiment=table4_3 budget=quick method=maac_rover seed=0
 defaults:
   - table3_base
   - /method: asynccomarl_rover
