@@ -328,11 +328,14 @@ def plot_curves(table: Table, results: list[CellResult], jobs: list[Job], path: 
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     seen = _ordered((r.entry.column, tuple(sorted(r.entry.cells["x"].items()))) for r in results)
+    carried = {r.entry.column: r.carried_from for r in results if r.carried_from}
     for label, sel in seen:
         for ax, key in zip(axes, ("train/reward", "train/success_rate")):
             x, m, s, k = learning_curves(jobs, dict(sel), key)
             if not x:
-                ax.plot([], [], label=f"{label} (no finished run)")
+                why = f"carried over {MARK}: its curve is in {carried[label]}" if label in carried else \
+                    "no finished run"
+                ax.plot([], [], label=f"{label} ({why})")
                 continue
             ax.plot(x, m, marker="o", ms=2.5, label=f"{label} ({k} seeds)")
             ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], alpha=0.2)

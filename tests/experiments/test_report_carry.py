@@ -87,3 +87,25 @@ def test_carry_over_errors_name_the_bad_value(tmp_path):
                                       "seed_values,thesis,thesis_value,problems\ntable3_4,a,b,ok,1,,1,1,1,,,\n")
     with pytest.raises(ValueError, match="table3_4, not of table3_3"):
         write_report(new, carry_over=tmp_path / "docs")
+
+
+def test_a_curves_report_carries_final_values_and_says_where_the_curve_is(tmp_path):
+    """fig3_3: a carried method keeps its final evaluation; the figure cannot redraw its curve (no metrics.csv
+    here) and says it was carried rather than 'no finished run'."""
+    def fig_sweep(path, method):
+        for seed in (0, 1):
+            d = make_job(path, ["+experiment=fig3_3", "budget=smoke", f"method={method}", f"seed={seed}"],
+                         {"final_eval": {"reward": 1.0 + seed, "success_rate": 0.5, "episode_fraction": 0.4,
+                                         "collisions_per_agent": 0.1}, "frames": 10, "wall_time_s": 1.0},
+                         experiment="fig3_3")
+            (d / "metrics.csv").write_text("frames,train/reward,train/success_rate\n5,0.5,0.1\n10,1.0,0.2\n")
+        (path / "sweep_manifest.json").write_text(json.dumps({"experiment": "fig3_3", "jobs": []}))
+        return path
+    docs = tmp_path / "docs"
+    report_main([str(fig_sweep(tmp_path / "old", "dgn")), "--quiet", "--publish", str(docs)])
+    new = fig_sweep(tmp_path / "new", "vdn")
+    out = write_report(new, carry_over=docs)
+    r = rows(new)
+    assert r[("Final reward", "DGN")]["seed_values"] == "1.0;2.0" and r[("Final reward", "DGN")]["carried_from"]
+    assert r[("Final reward", "VDN")]["carried_from"] == "" and out["carried_cells"] == 4
+    assert (new / "report.png").read_bytes()[:4] == b"\x89PNG"
