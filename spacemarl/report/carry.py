@@ -84,7 +84,11 @@ def carry_into(result, row: dict) -> None:
     problems = [p for p in row["problems"].split(" / ") if p]
     expected = int(row["seeds_expected"])
     result.values, result.seeds_ok, result.problems = values, [f"carried {i}" for i in range(len(values))], problems
-    result.undefined = [f"carried {i}" for i in range(max(0, expected - len(values) - len(problems)))]
+    missing = [f"carried {i}" for i in range(max(0, expected - len(values) - len(problems)))]
+    if row["status"] == "partial" and not problems:  # seeds without a value, no failure: they were incomplete
+        result.incomplete = missing
+    else:  # ok, or failed / partial beside failures: the seeds without a value were undefined
+        result.undefined = missing
     result.expected = expected
     result.carried_from = row[CARRIED_COLUMN]
 

@@ -68,12 +68,17 @@ def test_an_incomplete_published_cell_is_not_carried(tmp_path):
     docs = tmp_path / "docs"
     old = sweep_with(tmp_path / "old", {(0, 0): 1.0}, "python -m spacemarl.run old")
     make_job(old, BASE + ["env.inclination_deg=28", "seed=0"])  # killed: no summary, no error
+    make_job(old, BASE + ["env.inclination_deg=45", "seed=0"], fe(2.0))
+    make_job(old, BASE + ["env.inclination_deg=45", "seed=1"])  # one seed of two killed
     report_main([str(old), "--quiet", "--publish", str(docs)])
     assert rows(old)[("Average reward", "28°")]["status"] == "incomplete"
+    assert rows(old)[("Average reward", "45°")]["status"] == "partial"
     new = sweep_with(tmp_path / "new", {(54, 0): 4.0}, "python -m spacemarl.run new")
-    write_report(new, carry_over=docs)
+    md = write_report(new, carry_over=docs)["markdown"]
     assert rows(new)[("Average reward", "28°")]["status"] == "not run"
     assert rows(new)[("Average reward", "0°")]["status"] == "ok"
+    assert rows(new)[("Average reward", "45°")]["status"] == "partial"  # still one seed short, as published
+    assert "2.00 (1/2 seeds, 1 incomplete) †" in md
 
 
 def test_carry_over_errors_name_the_bad_value(tmp_path):
