@@ -333,8 +333,8 @@ def plot_curves(table: Table, results: list[CellResult], jobs: list[Job], path: 
         for ax, key in zip(axes, ("train/reward", "train/success_rate")):
             x, m, s, k = learning_curves(jobs, dict(sel), key)
             if not x:
-                why = f"carried over {MARK}: its curve is in {carried[label]}" if label in carried else \
-                    "no finished run"
+                why = f"carried over {MARK}: final values only, its runs are not in this sweep" \
+                    if label in carried else "no finished run"
                 ax.plot([], [], label=f"{label} ({why})")
                 continue
             ax.plot(x, m, marker="o", ms=2.5, label=f"{label} ({k} seeds)")

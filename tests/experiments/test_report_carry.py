@@ -96,7 +96,7 @@ def test_carry_over_errors_name_the_bad_value(tmp_path):
 
 def test_a_curves_report_carries_final_values_and_says_where_the_curve_is(tmp_path):
     """fig3_3: a carried method keeps its final evaluation; the figure cannot redraw its curve (no metrics.csv
-    here) and says it was carried rather than 'no finished run'."""
+    here) and says it was carried (final values only) rather than 'no finished run'."""
     def fig_sweep(path, method):
         for seed in (0, 1):
             d = make_job(path, ["+experiment=fig3_3", "budget=smoke", f"method={method}", f"seed={seed}"],
