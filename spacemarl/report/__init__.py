@@ -20,7 +20,7 @@ import yaml
 
 from spacemarl.report.carry import CARRIED_COLUMN, MARK, Carried, carry_into, provenance_lines, read_carried
 from spacemarl.report.collect import NON_CELL_KEYS, Job, collect_jobs, override_map, read_manifest
-from spacemarl.report.provenance import SITTINGS, header_lines
+from spacemarl.report.provenance import SITTINGS, hard_breaks, header_lines
 from spacemarl.report.tables import TABLES, Entry, Table
 from spacemarl.utils.io import atomic_write, atomic_write_text
 
@@ -228,10 +228,7 @@ def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sw
 
 def _carried_header(results: list[CellResult], carried: Carried | None) -> list[str]:
     sources = _ordered(r.carried_from for r in results if r.carried_from)
-    if carried is None or not sources:
-        return []
-    lines = provenance_lines(carried, sources)
-    return [ln + "  " for ln in lines[:-1]] + lines[-1:] + [""]
+    return hard_breaks(provenance_lines(carried, sources)) + [""] if sources else []
 
 
 def rerun_command(job: Job, sweep_dir: Path) -> str:

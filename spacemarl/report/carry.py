@@ -75,7 +75,7 @@ def read_carried(path: str | Path, table: str, sweep_dir: Path) -> Carried:
                  for r in rows}
         provenance = ["> " + ln for ln in header]
     cells = {k: r for k, r in cells.items() if r["status"] in CARRIED_STATES}
-    return Carried(cells=cells, provenance=provenance if cells else [])
+    return Carried(cells=cells, provenance=provenance)
 
 
 def carry_into(result, row: dict) -> None:
@@ -95,8 +95,6 @@ def carry_into(result, row: dict) -> None:
 
 def provenance_lines(carried: Carried, sources: list[str]) -> list[str]:
     """The report's paragraph on its carried cells: where they came from, then that report's provenance."""
-    if not carried.cells:
-        return []
     where = ", ".join(f"`{s}`" for s in sources)
     return [f"Cells marked {MARK} are carried over from the report published in {where}: their run directories "
             f"are not in this sweep. That report's provenance:", *carried.provenance]

@@ -49,6 +49,11 @@ def format_hours(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
+def hard_breaks(lines: list[str]) -> list[str]:
+    """Markdown lines that render one per line: a trailing double space on all but the last."""
+    return [ln + "  " for ln in lines[:-1]] + lines[-1:]
+
+
 def header_lines(sittings: list[dict], cell_wall_times: list[float]) -> list[str]:
     """The report's provenance block (markdown lines); says so plainly when the sweep recorded none."""
     lines = []
@@ -64,4 +69,4 @@ def header_lines(sittings: list[dict], cell_wall_times: list[float]) -> list[str
                      f"cells (longest {format_hours(max(cell_wall_times))}).")
     else:
         lines.append("Wall time: no cell finished.")
-    return [ln + "  " for ln in lines[:-1]] + lines[-1:]
+    return hard_breaks(lines)
