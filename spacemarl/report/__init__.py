@@ -10,168 +10,18 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import shlex
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
-from spacemarl.report.carry import CARRIED_COLUMN, MARK, Carried, carry_into, provenance_lines, read_carried
+from spacemarl.report.carry import CARRIED_COLUMN, Carried, carry_into, provenance_lines, read_carried
+from spacemarl.report.cells import (CellResult, _ordered, _split_row, evaluate_entry, matches, parse_printed,
+                                    thesis_values)
 from spacemarl.report.collect import NON_CELL_KEYS, Job, collect_jobs, override_map, read_manifest
+from spacemarl.report.plots import learning_curves, plot_bars, plot_curves
 from spacemarl.report.provenance import SITTINGS, hard_breaks, header_lines
-from spacemarl.report.tables import TABLES, Entry, Table
+from spacemarl.report.tables import TABLES, Table
 from spacemarl.utils.io import atomic_write, atomic_write_text
-
-
-
-THESIS_VALUE_FILES = tuple(Path(__file__).resolve().parent.parent / "data" / f"thesis_values_ch{c}.json"
-                           for c in (3, 4))
-
-
-def thesis_values() -> dict:
-    """The thesis's printed values, {table: {row: {column: text}}} (chapters 3 and 4)."""
-    out: dict = {}
-    for path in THESIS_VALUE_FILES:
-        with open(path) as f:
-            out.update({k: v for k, v in json.load(f).items() if k != "_source"})
-    return out
-
-
-def parse_printed(text: str | None) -> float:
-    """'± 6.32' -> 6.32, '13.0%' -> 13.0, '98' -> 98.0; nan when absent."""
-    if text is None:
-        return math.nan
-    try:
-        return float(str(text).replace("±", "").replace("%", "").strip())
-    except ValueError:
-        return math.nan
-
-
-def _norm(v):
-    if isinstance(v, str):
-        try:
-            v = yaml.safe_load(v)
-        except yaml.YAMLError:
-            return v.strip().lower()
-    if isinstance(v, bool):
-        return v
-    if isinstance(v, (int, float)):
-        return float(v)
-    if isinstance(v, (list, tuple)):
-        return tuple(_norm(x) for x in v)
-    return str(v).strip().lower()
-
-
-def _job_value(job: Job, key: str):
-    ov = job.values
-    if key in ov:
-        return ov[key]
-    node = job.config
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
-
-
-def matches(job: Job, selector: dict) -> bool:
-    return all(_norm(_job_value(job, k)) == _norm(v) for k, v in selector.items())
-
-
-@dataclass
-class CellResult:
-    entry: Entry
-    values: list[float] = field(default_factory=list)
-    seeds_ok: list[str] = field(default_factory=list)
-    problems: list[str] = field(default_factory=list)  # "seed 1: failed (...)"
-    undefined: list[str] = field(default_factory=list)  # seeds whose value is undefined (nan: e.g. 0 / 0)
-    incomplete: list[str] = field(default_factory=list)  # seeds whose jobs are still running or were interrupted
-    expected: int = 0
-    thesis: str | None = None
-    carried_from: str = ""  # the published report this cell was carried over from (spacemarl.report.carry)
-
-    @property
-    def state(self) -> str:
-        if self.expected == 0:
-            return "not run"
-        if not self.values:
-            if self.problems:
-                return "failed"
-            return "incomplete" if self.incomplete else "undefined"
-        return "partial" if self.problems or self.incomplete else "ok"
-
-    @property
-    def mean(self) -> float:
-        return sum(self.values) / len(self.values) if self.values else math.nan
-
-    @property
-    def std(self) -> float:
-        v = self.values
-        if len(v) < 2:
-            return math.nan
-        m = self.mean
-        return math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
-
-    def text(self) -> str:
-        return self._text() + (f" {MARK}" if self.carried_from else "")
-
-    def _text(self) -> str:
-        fmt = self.entry.fmt
-        if self.state == "not run":
-            return "not run"
-        if self.state == "failed":
-            return "**FAILED**"
-        if self.state == "undefined":
-            return "undefined"
-        if self.state == "incomplete":
-            return "incomplete"
-        s = fmt.format(self.mean)
-        if len(self.values) > 1:
-            s += " ± " + fmt.format(self.std).rstrip("%")
-        if self.undefined:
-            s += f" ({len(self.values)} of {len(self.values) + len(self.undefined)} seeds defined)"
-        if self.problems:
-            s += f" ({len(self.values)}/{self.expected} seeds, **{len(self.problems)} FAILED**)"
-        if self.incomplete:
-            s += f" ({len(self.values)}/{self.expected} seeds, {len(self.incomplete)} incomplete)"
-        return s
-
-
-def evaluate_entry(entry: Entry, jobs: list[Job]) -> CellResult:
-    res = CellResult(entry)
-    chosen = {name: [j for j in jobs if matches(j, sel)] for name, sel in entry.cells.items()}
-    seeds = sorted({j.seed for js in chosen.values() for j in js}, key=lambda s: (len(s), s))
-    res.expected = len(seeds)
-    for seed in seeds:
-        per = {name: [j for j in js if j.seed == seed] for name, js in chosen.items()}
-        not_ok = {name: js[-1].status if js else "missing" for name, js in per.items() if not js or not js[-1].ok}
-        if not_ok:
-            if set(not_ok.values()) == {"incomplete"}:  # no summary, no error yet: running or interrupted
-                res.incomplete.append(seed)
-            else:
-                res.problems.append(f"seed {seed}: " + ", ".join(f"{n}: {st}" for n, st in not_ok.items()))
-            continue
-        try:
-            value = float(entry.value({name: js[-1] for name, js in per.items()}))
-        except Exception as e:  # noqa: BLE001 - a cell whose outputs lack a field is a failed cell, shown
-            res.problems.append(f"seed {seed}: could not compute ({type(e).__name__}: {e})")
-            continue
-        if math.isnan(value):  # the table's own definition gives no value here (e.g. a ratio over 0)
-            res.undefined.append(seed)
-            continue
-        res.values.append(value)
-        res.seeds_ok.append(seed)
-    return res
-
-
-def _split_row(row: str) -> tuple[str, str]:
-    return tuple(row.split(" | ", 1)) if " | " in row else ("", row)  # type: ignore[return-value]
-
-
-def _ordered(items):
-    return list(dict.fromkeys(items))
 
 
 def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sweep_dir: Path,
@@ -253,99 +103,6 @@ def render_csv(table: Table, results: list[CellResult]) -> str:
     return buf.getvalue()
 
 
-def _save_fig(fig, path: Path) -> None:
-    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
-
-
-def plot_bars(table: Table, results: list[CellResult], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    metrics = _ordered(_split_row(r.entry.row)[1] for r in results)
-    cols = _ordered(r.entry.column for r in results)
-    groups = _ordered(_split_row(r.entry.row)[0] for r in results)
-    by = {(r.entry.row, r.entry.column): r for r in results}
-    ncol = min(3, len(metrics))
-    nrow = math.ceil(len(metrics) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.4 * nrow), squeeze=False)
-    width = 0.8 / (2 * len(groups))
-    for ax, metric in zip(axes.flat, metrics):
-        for gi, group in enumerate(groups):
-            row = f"{group} | {metric}" if group else metric
-            ours, err, thesis, failed = [], [], [], []
-            for c in cols:
-                r = by.get((row, c))
-                ours.append(r.mean if r is not None and r.values else math.nan)
-                err.append(0.0 if r is None or math.isnan(r.std) else r.std)
-                thesis.append(parse_printed(r.thesis) if r is not None else math.nan)
-                failed.append(r.state.upper() if r is not None and r.state in ("failed", "incomplete") else "")
-            x = [i + (2 * gi) * width - 0.4 + width / 2 for i in range(len(cols))]
-            lab = f"{group} " if group else ""
-            ax.bar(x, ours, width, yerr=err, capsize=2, label=f"{lab}ours")
-            ax.bar([v + width for v in x], thesis, width, alpha=0.45, hatch="//", label=f"{lab}thesis")
-            for xi, f in zip(x, failed):
-                if f:
-                    ax.text(xi, 0, f, rotation=90, color="red", ha="center", va="bottom", fontsize=7)
-        ax.set_xticks(range(len(cols)))
-        ax.set_xticklabels(cols, rotation=30 if max(len(c) for c in cols) > 6 else 0, ha="right", fontsize=7)
-        ax.set_title(metric, fontsize=9)
-        ax.axhline(0, color="k", lw=0.5)
-    for ax in list(axes.flat)[len(metrics):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=6)
-    fig.suptitle(table.title, fontsize=9)
-    fig.tight_layout()
-    _save_fig(fig, path)
-    plt.close(fig)
-
-
-def learning_curves(jobs: list[Job], selector: dict, key: str = "train/reward") -> tuple[list, list, list, int]:
-    """(frames, mean, std, seeds) of ``key`` in metrics.csv over the ok jobs matching ``selector``;
-    runs with ground pre-training are offset by its frames (thesis Figure 3.3)."""
-    curves = []
-    for j in jobs:
-        if not (j.ok and matches(j, selector) and (j.path / "metrics.csv").exists()):
-            continue
-        offset = (j.summary.get("pretrain") or {}).get("frames", 0)
-        with open(j.path / "metrics.csv", newline="") as f:
-            rows = [r for r in csv.DictReader(f) if r.get(key) not in (None, "")]
-        curves.append([(float(r["frames"]) + offset, float(r[key])) for r in rows])
-    if not curves:
-        return [], [], [], 0
-    n = min(len(c) for c in curves)
-    frames = [curves[0][i][0] for i in range(n)]
-    mean = [sum(c[i][1] for c in curves) / len(curves) for i in range(n)]
-    std = [math.sqrt(sum((c[i][1] - mean[i]) ** 2 for c in curves) / len(curves)) for i in range(n)]
-    return frames, mean, std, len(curves)
-
-
-def plot_curves(table: Table, results: list[CellResult], jobs: list[Job], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    seen = _ordered((r.entry.column, tuple(sorted(r.entry.cells["x"].items()))) for r in results)
-    carried = {r.entry.column: r.carried_from for r in results if r.carried_from}
-    for label, sel in seen:
-        for ax, key in zip(axes, ("train/reward", "train/success_rate")):
-            x, m, s, k = learning_curves(jobs, dict(sel), key)
-            if not x:
-                why = f"carried over {MARK}: final values only, its runs are not in this sweep" \
-                    if label in carried else "no finished run"
-                ax.plot([], [], label=f"{label} ({why})")
-                continue
-            ax.plot(x, m, marker="o", ms=2.5, label=f"{label} ({k} seeds)")
-            ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], alpha=0.2)
-    for ax, key in zip(axes, ("episode reward (team, training)", "success rate (training)")):
-        ax.set_xlabel("environment steps (transfer: offset by ground pre-training)")
-        ax.set_ylabel(key)
-        ax.legend(fontsize=7)
-    fig.suptitle(table.title, fontsize=9)
-    fig.tight_layout()
-    _save_fig(fig, path)
-    plt.close(fig)
-
-
 def table_name(sweep_dir: Path, jobs: list[Job]) -> str:
     man = read_manifest(sweep_dir)
     if man.get("experiment") in TABLES:
@@ -409,4 +166,5 @@ def publish(report: dict, dest_root: str | Path) -> Path:
     return dest
 
 
-__all__ = ["write_report", "publish", "thesis_values", "TABLES", "REPORT_FILES"]
+__all__ = ["write_report", "publish", "thesis_values", "TABLES", "REPORT_FILES", "CellResult", "evaluate_entry",
+           "matches", "parse_printed", "learning_curves"]
