@@ -59,6 +59,7 @@ class BudgetConfig:
     eval_episodes: int = 100
     eval_every: int = 25  # iterations between evaluations
     checkpoint_every: int = 25  # iterations between checkpoints
+    checkpoint_minutes: float = 10.0  # also checkpoint once this much wall time has passed since the last (0: off)
     transfer_frames: int = 0  # ground pre-training before the space run (+experiment=transfer)
     seeds: int = 1  # seeds per cell of a table multirun (conf/experiment/table*.yaml), unless `seeds` is set
 
@@ -147,6 +148,8 @@ def validate(cfg: RunConfig) -> RunConfig:
     check_range("budget.num_envs", cfg.budget.num_envs, 1)
     check_range("budget.eval_episodes", cfg.budget.eval_episodes, 1)
     check_range("budget.eval_every", cfg.budget.eval_every, 1)
+    check_range("budget.checkpoint_every", cfg.budget.checkpoint_every, 1)
+    check_range("budget.checkpoint_minutes", cfg.budget.checkpoint_minutes, 0.0)
     cls.validate(cfg)
     from spacemarl.training.collector import validate_collector
     validate_collector(cfg, cls.trains)

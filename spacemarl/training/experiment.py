@@ -82,6 +82,7 @@ class Experiment:
         try:
             self.collector = make_collector(cfg, self.env, self.algorithm.collection_policy(), self.episodes_per_iter,
                                             self.algorithm.stored_keys)
+            last_checkpoint = time.perf_counter()
             while self.iteration < self.iterations:
                 t0 = time.perf_counter()
                 row = self._iterate(names)
@@ -93,8 +94,9 @@ class Experiment:
                     self.last_eval = self.evaluate()
                     row.update({f"eval/{k}": v for k, v in self.last_eval.items() if k in names})
                 logger.log(row)
-                if self.iteration % cfg.budget.checkpoint_every == 0 or final:
+                if self._checkpoint_due(final, last_checkpoint):
                     save_checkpoint(self.run_dir / CHECKPOINT_NAME, self._payload())
+                    last_checkpoint = time.perf_counter()
                 bar.update(self.frames_per_iter)
                 bar.set_postfix(fps=f"{row['fps']:.0f}", **{k: f"{row[f'train/{m}']:.2f}" for k, m in
                                 (("success", "success_rate"), ("reward", "reward"), ("col", "collisions_per_agent"))
@@ -108,6 +110,13 @@ class Experiment:
         if not self.last_eval:
             self.last_eval = self.evaluate()
         return self.last_eval, self.frames
+
+    def _checkpoint_due(self, final: bool, last_checkpoint: float) -> bool:
+        """Every ``budget.checkpoint_every`` iterations, at the end, and once ``budget.checkpoint_minutes`` of
+        wall time have passed since the last checkpoint (long iterations lose at most that much to a crash)."""
+        b = self.cfg.budget
+        overdue = b.checkpoint_minutes > 0 and time.perf_counter() - last_checkpoint >= 60.0 * b.checkpoint_minutes
+        return final or overdue or self.iteration % b.checkpoint_every == 0
 
     def _iterate(self, names: tuple[str, ...]) -> dict:
         if self.collector is not None:

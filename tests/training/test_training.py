@@ -78,6 +78,44 @@ def test_resume_continues_exactly(tmp_path, algorithm, model, info_mode):
     assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
 
 
+def test_wall_time_checkpoints_let_a_crashed_run_resume_exactly(tmp_path, monkeypatch):
+    """budget.checkpoint_minutes saves between the checkpoint_every iterations (0: only those and the end);
+    a run that dies after such a checkpoint resumes to the uninterrupted run's state and log rows."""
+    import spacemarl.training.experiment as experiment
+
+    class Crash(Exception):
+        pass
+
+    saved, real_save = [], experiment.save_checkpoint
+
+    def recording(path, payload, crash_at=None):
+        if payload["counters"]["iteration"] == crash_at:
+            raise Crash
+        saved.append(payload["counters"]["iteration"])
+        return real_save(path, payload)
+
+    monkeypatch.setattr(experiment, "save_checkpoint", recording)
+    full = make_cfg(tmp_path / "full", "rmappo", "mlp", "local", epochs=1, total_frames=3 * 16 * 50,
+                    eval_every=1000, checkpoint_every=1000, checkpoint_minutes=0.0)
+    train(full)
+    assert saved == [3]
+    saved.clear()
+    part = replace(full, run_dir=str(tmp_path / "part"), budget=replace(full.budget, checkpoint_minutes=1e-9))
+    monkeypatch.setattr(experiment, "save_checkpoint", lambda p, d: recording(p, d, crash_at=2))
+    with pytest.raises(Crash):
+        train(part)
+    assert saved == [1]  # iteration 1 by wall time; the process died at iteration 2's save
+    monkeypatch.setattr(experiment, "save_checkpoint", recording)
+    train(replace(part, resume=True))
+    assert saved == [1, 2, 3]
+    a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "part")
+    assert_same_state(a["algorithm"], b["algorithm"])
+    assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
+    for key, bad in (("checkpoint_minutes", -1.0), ("checkpoint_every", 0)):
+        with pytest.raises(ConfigError, match=f"budget.{key}={bad}"):
+            validate(replace(full, budget=replace(full.budget, **{key: bad})))
+
+
 def test_same_seed_same_result(tmp_path):
     c1 = make_cfg(tmp_path / "a", "rmappo", "mlp", "local")
     c2 = replace(c1, run_dir=str(tmp_path / "b"))
