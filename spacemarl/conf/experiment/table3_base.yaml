@@ -24,8 +24,9 @@ hydra:
     config:
       override_dirname:
         exclude_keys: [experiment, budget, budget.total_frames, budget.transfer_frames, budget.eval_episodes,
-                       budget.num_envs, budget.eval_every, budget.checkpoint_every, budget.seeds, logger,
-                       logger.backends, logger.progress_bar, resume, seeds, methods, threads, device, hydra.launcher.n_jobs]
+                       budget.num_envs, budget.eval_every, budget.checkpoint_every, budget.checkpoint_minutes,
+                       budget.seeds, logger, logger.backends, logger.progress_bar, resume, seeds, methods, threads,
+                       device, hydra.launcher.n_jobs]
   callbacks:
     report:
       _target_: spacemarl.report.callback.ReportCallback
