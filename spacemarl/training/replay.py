@@ -50,7 +50,11 @@ class EpisodeReplay:
 
     def state_dict(self) -> dict[str, Any]:
         """The stored episodes (in storage order, without the unfilled slots), the writer's cursor, the generator."""
-        return {"episodes": self.buffer[:] if len(self) else None, "writer": self.buffer._writer.state_dict(),
+        episodes = self.buffer[:] if len(self) else None
+        if episodes is not None and len(self) < self.capacity:
+            # a view of the preallocated storage, and torch.save writes a view's whole storage: copy the filled part
+            episodes = episodes.clone()
+        return {"episodes": episodes, "writer": self.buffer._writer.state_dict(),
                 "generator": self.generator.get_state(), "reward_moments": dict(self._reward_moments)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

@@ -226,3 +226,21 @@ def test_replay_keeps_the_newest_episodes_and_reward_moments():
     mean, std = rb.reward_moments("agents")
     assert float(mean) == pytest.approx(3.0) and float(std) == pytest.approx(torch.tensor([2., 2, 3, 3, 4, 4]).std().item())
     assert rb.sample().batch_size == torch.Size([2, 2])
+
+
+def test_replay_checkpoint_holds_the_filled_episodes_only():
+    """A part-filled buffer's saved state is the size of its episodes, not of the preallocated storage
+    (a view's torch.save writes its whole storage: 1.15 GB for TransfQMix's 192 of 5000 episodes), and it
+    restores the same episodes."""
+    import io
+    obs = torch.randn(10, 25, 3, 64)
+    rb = EpisodeReplay(capacity=1000, batch_episodes=2, seed=0)
+    rb.extend(TensorDict({"agents": TensorDict({"observation": obs}, [10, 25, 3])}, [10, 25]), [], None)
+    buf = io.BytesIO()
+    torch.save(rb.state_dict(), buf)
+    filled = obs.numel() * obs.element_size()
+    assert filled < buf.tell() < 1.1 * filled  # the full storage would be 100x
+    again = EpisodeReplay(capacity=1000, batch_episodes=2, seed=0)
+    buf.seek(0)
+    again.load_state_dict(torch.load(buf, weights_only=False))
+    assert len(again) == 10 and torch.equal(again.buffer[:]["agents", "observation"], obs)
