@@ -6,8 +6,8 @@ Agent, per agent i at step t (one network per agent group, shared by its agents)
   h_i(t)  = output at token 0 of a transformer (``depth`` blocks, ``heads`` heads of width ``emb``)
   Q_i(t)  = W_q h_i(t)
 The hidden token is the recurrent state: zero at an episode start, carried between steps (and kept
-unchanged at steps where the agent is not live, i.e. not ``valid & active``). x_ij are the entity
-graph's node features (SPEC 4: [p_j - p_i, v_j - v_i, goal_j - p_i], type embedded), and
+unchanged at steps where the agent is not live, i.e. not ``valid & active``: those rows are not
+computed, about half of them in the async env). x_ij are the entity graph's node features (SPEC 4: [p_j - p_i, v_j - v_i, goal_j - p_i], type embedded), and
 ``edge_mask`` is the attention mask: an entity outside agent i's sensing range, or an agent that is
 not live, is no key of i's attention. The own-observation token o_i (our addition; the entity graph
 holds no absolute state of agent i, its own node is not an edge) is always attended.
@@ -174,10 +174,15 @@ class TransfAgent(nn.Module):
         """One recurrent step on [*, N] rows: h [*, N, emb], tok [*, N, K, emb] -> h_new [*, N, emb]."""
         h = torch.where(init.unsqueeze(-1), torch.zeros_like(h), h)
         lead, k = tok.shape[:-2], tok.shape[-2]
-        x = torch.cat([h.unsqueeze(-2), tok], -2).reshape(-1, k + 1, self.emb)
-        m = torch.cat([mask.new_ones(*lead, 1), mask], -1).reshape(-1, k + 1)
-        h_new = self.transformer(x, m, n_out=1)[:, 0].view(*lead, self.emb)
-        return h_new if live is None else torch.where(live.unsqueeze(-1), h_new, h)
+        h_rows, tok, mask = h.reshape(-1, self.emb), tok.reshape(-1, k, self.emb), mask.reshape(-1, k)
+        rows = None if live is None else live.reshape(-1).nonzero().squeeze(-1)
+        if rows is not None:  # only live rows are computed: the others keep h (about half of the async env's)
+            tok, mask = tok[rows], mask[rows]
+        x = torch.cat([(h_rows if rows is None else h_rows[rows]).unsqueeze(-2), tok], -2)
+        m = torch.cat([mask.new_ones(mask.shape[0], 1), mask], -1)
+        out = self.transformer(x, m, n_out=1)[:, 0]
+        h_new = out if rows is None else h_rows.index_copy(0, rows, out)
+        return h_new.view(*lead, self.emb)
 
     def step(self, agents, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
         """agents [*, N], h [*, N, emb], is_init [*] / [*, 1] / [*, N] -> (Q [*, N, A], h_new [*, N, emb])."""

@@ -133,6 +133,41 @@ def test_hidden_token_is_carried_and_sequence_equals_steps():
     assert torch.allclose(fresh[0], q_seq[0, 2], atol=1e-6) and not torch.allclose(fresh[1], q_seq[1, 2])
 
 
+def test_only_live_rows_are_computed_and_match_computing_every_row():
+    """The recurrence computes the transformer on live rows only; values and gradients equal computing every
+    row and keeping h where the agent is not live (to float rounding: the row batches differ)."""
+    net = TransfAgent(obs_dim=6, n_actions=5, emb=16, heads=2, depth=2, ff_mult=4, entity_features=6, n_types=4)
+    steps = [agents_batch(b=4) for _ in range(4)]
+    seq = {k: torch.stack([s[k] for s in steps], 1) for k in steps[0]}  # [4 episodes, 4 steps, 3 agents]
+    live = torch.rand(4, 4, 3, generator=torch.Generator().manual_seed(3)) < 0.5
+    live[:, 1] = False  # a step where no agent of any episode is live
+    seq["active"] = live
+    is_init = torch.zeros(4, 4, dtype=torch.bool)
+    is_init[0, 0] = is_init[1, 2] = True  # episode 0 starts at t=0, episode 1 restarts at t=2
+    h0 = torch.randn(4, 3, 16, requires_grad=True)
+
+    def every_row(agents, h, init):  # the reference: the whole batch through the transformer, h kept where not live
+        tok, mask = net.tokens(agents)
+        h = torch.where(init[:, None, None], torch.zeros_like(h), h)
+        h_all = net._core(h, tok, mask, torch.zeros(h.shape[:-1], dtype=torch.bool), None)
+        return torch.where(agents["active"].unsqueeze(-1), h_all, h)
+
+    q, h_last, hs = net.sequence_states(seq, h0, is_init)
+    h, ref = h0, []
+    for t in range(4):
+        h = every_row({k: v[:, t] for k, v in seq.items()}, h, is_init[:, t])
+        ref.append(h)
+    ref = torch.stack(ref, 1)
+    assert torch.allclose(hs, ref, atol=1e-6) and torch.allclose(h_last, h, atol=1e-6)
+    assert torch.equal(hs[:, 1], hs[:, 0])  # nobody live at t=1 (and no episode start): nothing moved
+    wrt = [h0, *net.parameters()]
+    g_rows = torch.autograd.grad(hs.square().sum(), wrt, allow_unused=True)
+    g_ref = torch.autograd.grad(ref.square().sum(), wrt, allow_unused=True)
+    for a, b in zip(g_rows, g_ref):
+        assert (a is None) == (b is None) and (a is None or torch.allclose(a, b, atol=1e-5))
+    assert g_rows[0][0].abs().sum() == 0 and g_rows[0][2:].abs().sum() > 0  # episode 0 starts from zero
+
+
 # ---------------------------------------------------------------- runs
 @pytest.mark.slow
 def test_transfqmix_learns_the_toy(tmp_path):
