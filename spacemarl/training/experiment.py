@@ -42,6 +42,7 @@ class Experiment:
         else:
             self.episodes_per_iter, self.frames_per_iter, self.iterations = 0, 0, 0
         self.iteration, self.frames, self.elapsed = 0, 0, 0.0
+        self.restored_elapsed = 0.0  # the earlier sittings' loop time, for a resumed run's wall time
         self.last_eval: dict = {}
         self.collector = None  # collector.backend=process|ray: made when the run starts
         if cfg.init_from:
@@ -63,6 +64,7 @@ class Experiment:
         self.env.set_rng_state(ck["rng"]["env"])
         c = ck["counters"]
         self.iteration, self.frames, self.elapsed = c["iteration"], c["frames"], c["elapsed"]
+        self.restored_elapsed = self.elapsed
         self.last_eval = ck.get("last_eval", {})
 
     # ---------------------------------------------------------------- loop

@@ -32,7 +32,8 @@ def train(cfg: RunConfig) -> dict:
         cfg = replace(cfg, init_from=str(run_dir / "pretrain" / "checkpoint.pt"))
     experiment = Experiment(cfg)
     final, frames = experiment.run()
-    summary = {"final_eval": final, "wall_time_s": time.time() - start, "frames": frames,
+    # a resumed run's wall time: this process's plus the training loop time of the sittings before it
+    summary = {"final_eval": final, "wall_time_s": time.time() - start + experiment.restored_elapsed, "frames": frames,
                "algorithm": cfg.algorithm.name, "experiment": cfg.experiment, "seed": cfg.seed, **pre}
     if cfg.eval_n_agents or cfg.eval_detail:
         summary.update(_extra_evaluations(cfg, run_dir, experiment))

@@ -105,9 +105,13 @@ def test_wall_time_checkpoints_let_a_crashed_run_resume_exactly(tmp_path, monkey
     with pytest.raises(Crash):
         train(part)
     assert saved == [1]  # iteration 1 by wall time; the process died at iteration 2's save
+    ck = load_checkpoint(tmp_path / "part")  # the crashed sitting: pretend its loop ran 1e6 s
+    ck["counters"]["elapsed"] += 1e6
+    real_save(tmp_path / "part" / "checkpoint.pt", ck)
     monkeypatch.setattr(experiment, "save_checkpoint", recording)
-    train(replace(part, resume=True))
+    summary = train(replace(part, resume=True))
     assert saved == [1, 2, 3]
+    assert summary["wall_time_s"] >= 1e6  # a resumed run's wall time counts the sittings before it
     a, b = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "part")
     assert_same_state(a["algorithm"], b["algorithm"])
     assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
