@@ -7,10 +7,11 @@ Agent, per agent i at step t (one network per agent group, shared by its agents)
   Q_i(t)  = W_q h_i(t)
 The hidden token is the recurrent state: zero at an episode start, carried between steps (and kept
 unchanged at steps where the agent is not live, i.e. not ``valid & active``: those rows are not
-computed, about half of them in the async env). x_ij are the entity graph's node features (SPEC 4: [p_j - p_i, v_j - v_i, goal_j - p_i], type embedded), and
-``edge_mask`` is the attention mask: an entity outside agent i's sensing range, or an agent that is
-not live, is no key of i's attention. The own-observation token o_i (our addition; the entity graph
-holds no absolute state of agent i, its own node is not an edge) is always attended.
+computed, about half of them in the async env). x_ij are the entity graph's node features (SPEC 4:
+[p_j - p_i, v_j - v_i, goal_j - p_i], type embedded), and ``edge_mask`` is the attention mask: an
+entity outside agent i's sensing range, or an agent that is not live, is no key of i's attention.
+The own-observation token o_i (our addition; the entity graph holds no absolute state of agent i,
+its own node is not an edge) is always attended.
 Fallback for env families without ``node_features`` (``info_mode`` local/global, ``env=rover_tower``):
 the tokens are [h_i, W_o o_i], i.e. the observation as the agent's one entity token, one network per group.
 
@@ -175,14 +176,16 @@ class TransfAgent(nn.Module):
         h = torch.where(init.unsqueeze(-1), torch.zeros_like(h), h)
         lead, k = tok.shape[:-2], tok.shape[-2]
         h_rows, tok, mask = h.reshape(-1, self.emb), tok.reshape(-1, k, self.emb), mask.reshape(-1, k)
-        rows = None if live is None else live.reshape(-1).nonzero().squeeze(-1)
-        if rows is not None:  # only live rows are computed: the others keep h (about half of the async env's)
-            tok, mask = tok[rows], mask[rows]
-        x = torch.cat([(h_rows if rows is None else h_rows[rows]).unsqueeze(-2), tok], -2)
-        m = torch.cat([mask.new_ones(mask.shape[0], 1), mask], -1)
-        out = self.transformer(x, m, n_out=1)[:, 0]
-        h_new = out if rows is None else h_rows.index_copy(0, rows, out)
-        return h_new.view(*lead, self.emb)
+        if live is None:
+            return self._transform(h_rows, tok, mask).view(*lead, self.emb)
+        rows = live.reshape(-1).nonzero().squeeze(-1)  # only live rows are computed; the others keep h
+        out = self._transform(h_rows[rows], tok[rows], mask[rows])
+        return h_rows.index_copy(0, rows, out).view(*lead, self.emb)
+
+    def _transform(self, h: Tensor, tok: Tensor, mask: Tensor) -> Tensor:
+        """The new hidden token of rows h [M, emb] with tokens [M, K, emb] and key mask [M, K]."""
+        x = torch.cat([h.unsqueeze(-2), tok], -2)
+        return self.transformer(x, torch.cat([mask.new_ones(mask.shape[0], 1), mask], -1), n_out=1)[:, 0]
 
     def step(self, agents, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
         """agents [*, N], h [*, N, emb], is_init [*] / [*, 1] / [*, N] -> (Q [*, N, A], h_new [*, N, emb])."""
