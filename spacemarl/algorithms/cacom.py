@@ -225,10 +225,7 @@ class CACOM(ValueDecomposition):
         parts = self._parts.pop("online")
         self._parts.clear()
         net = self._agent("online")
-        pred = net.predict_others(parts["feat"], parts["mask"], parts["msg"], parts["link"])  # [E, T, N, N, A]
-        pairs = parts["cand"].unsqueeze(-1).expand_as(pred)  # every live sender (cacom_agent.py: all n - 1)
-        target_q = parts["q"].detach().unsqueeze(-3).expand_as(pred)
-        loss_pred = masked_mean((pred - target_q) ** 2, pairs) if bool(pairs.any()) else pred.sum() * 0.0
+        loss_pred = self.prediction_loss(net, parts)
         loss = loss_td + a.pred_weight * loss_pred
         grad = self.optimize(loss, self.optimizer, self.main_params, "TD")
         n = net.n_agents
@@ -244,6 +241,18 @@ class CACOM(ValueDecomposition):
             if gate_loss is not None:
                 stats["loss_gate"] = gate_loss
         return stats
+
+    @staticmethod
+    def prediction_loss(net: CACOMAgent, parts: dict[str, Tensor]) -> Tensor:
+        """calculate_aux_loss: the mean over (receiver, live sender) pairs of (predicted - detached Q)^2,
+        computed for the receivers that have a live sender only (each a row [N_send, A])."""
+        recv = parts["cand"].any(-1).nonzero(as_tuple=True)  # (episode, step, receiver)
+        pred = net.predict_others(*(parts[k][recv] for k in ("feat", "mask", "msg", "link")))
+        pairs = parts["cand"][recv].unsqueeze(-1).expand_as(pred)  # every live sender (cacom_agent.py: all n - 1)
+        if not bool(pairs.any()):
+            return pred.sum() * 0.0
+        target_q = parts["q"].detach()[recv[:2]]  # [R, N_send, A]: the senders' Q at the receiver's step
+        return masked_mean((pred - target_q) ** 2, pairs)
 
     def gate_labels(self, net: CACOMAgent, parts: dict[str, Tensor], sender: Tensor) -> tuple[Tensor, Tensor]:
         """cal_gate_labels: for sender k [E, T], (labels [E, T, N_recv] (1 = prune), where they count [E, T, N_recv]).

@@ -31,12 +31,21 @@ class LSQQuantiser(nn.Module):
         self.q_max = 2 ** (bits - 1) - 1
         self.step = nn.Parameter(torch.ones(1))
 
-    def forward(self, x: Tensor) -> Tensor:
-        g = 1.0 / math.sqrt(self.q_max * x.numel())
+    def forward(self, x: Tensor, numel: int | None = None) -> Tensor:
+        """``numel``: the element count of LSQ's scale g where ``x`` is the live part of a larger tensor
+        whose other elements are 0 (they add nothing to the gradient but count in g); default x.numel()."""
+        g = 1.0 / math.sqrt(self.q_max * max(1, x.numel() if numel is None else numel))
         s = (self.step - self.step * g).detach() + self.step * g  # value s, gradient scaled by g
         v = torch.clamp(x / s, -self.q_max, self.q_max)
         v = (v.round() - v).detach() + v  # straight-through round
         return v * s
+
+
+class Unquantised(nn.Module):
+    """``discrete_bits=0``: messages pass unchanged (the quantiser's interface, no step size)."""
+
+    def forward(self, x: Tensor, numel: int | None = None) -> Tensor:
+        return x
 
 
 def masked_attention(q: Tensor, k: Tensor, v: Tensor, key_mask: Tensor) -> Tensor:
@@ -75,7 +84,8 @@ class CACOMAgent(nn.Module):
         super().__init__()
         self.n_agents, self.hidden, self.enc, self.n_actions = n_agents, hidden, encode_dim, n_actions
         self.segments, self.graph = segments, entity_features > 0
-        self.n_tokens = sum(c for c, _ in segments) + (n_entities if self.graph else 0)
+        self.n_segment_tokens = sum(c for c, _ in segments)
+        self.n_tokens = self.n_segment_tokens + (n_entities if self.graph else 0)
         s, e = self.n_tokens, encode_dim
         self.seg_encoders = nn.ModuleList(nn.Linear(n, e) for _, n in segments)  # ag: one encoder per segment
         if self.graph:  # one encoder per entity type (the original's per-segment encoders, segments = types)
@@ -95,8 +105,8 @@ class CACOMAgent(nn.Module):
         self.pred_feat_kv, self.pred_msg_kqv = nn.Linear(e, 2 * e), nn.Linear(response_dim, 3 * e)
         self.pred_linear = nn.Linear(n_agents * e, n_agents * n_actions)
         self.gate = CACOMGate(e, request_dim, s)
-        self.req_quant = LSQQuantiser(bits) if bits else nn.Identity()
-        self.res_quant = LSQQuantiser(bits) if bits else nn.Identity()
+        self.req_quant = LSQQuantiser(bits) if bits else Unquantised()
+        self.res_quant = LSQQuantiser(bits) if bits else Unquantised()
         # True until start_train_gate frames: every candidate link is kept (the learner's all_through)
         self.register_buffer("gate_open", torch.tensor(True))
 
@@ -119,30 +129,62 @@ class CACOMAgent(nn.Module):
         return list(self.gate.parameters())
 
     # -------------------------------------------------------------- pieces
-    def tokens(self, agents) -> tuple[Tensor, Tensor]:
-        """Input tokens [*, N, S, enc] (segments, then entities) and their mask [*, N, S] (bool)."""
+    def _token_inputs(self, agents) -> tuple[Tensor, ...]:
+        """(observation [*, N, obs]) and, with entity tokens, (node_features, node_type)."""
+        if not self.graph:
+            return (agents["observation"],)
+        try:
+            return agents["observation"], agents["node_features"], agents["node_type"]
+        except KeyError as err:
+            raise KeyError(f"CACOMAgent with entity tokens needs agents entries {GRAPH_TOKENS} "
+                           f"(env info_mode='graph'); missing {err}") from None
+
+    def token_mask(self, agents) -> Tensor:
+        """[*, N, S] bool: the segment tokens always, an entity token where the agent senses it
+        (``edge_mask``) and, for an agent entity (0..N-1), that agent is live."""
         obs = agents["observation"]
+        seg = torch.ones(*obs.shape[:-1], self.n_segment_tokens, dtype=torch.bool, device=obs.device)
+        if not self.graph:
+            return seg
+        edge = agents["edge_mask"].to(torch.bool)
+        live = agent_masks(agents)
+        if live is not None:
+            n, e = edge.shape[-2:]
+            edge = edge & torch.cat([live, live.new_ones(*live.shape[:-1], e - n)], -1).unsqueeze(-2)
+        return torch.cat([seg, edge], -1)
+
+    def embed(self, obs: Tensor, nf: Tensor | None = None, nt: Tensor | None = None) -> Tensor:
+        """Unmasked tokens [*, S, enc] of observations [*, obs] (and entities nf [*, E, F], nt [*, E])."""
         toks, at = [], 0
         for (count, length), enc in zip(self.segments, self.seg_encoders):
             toks.append(enc(obs[..., at:at + count * length].unflatten(-1, (count, length))))
             at += count * length
-        tok = torch.cat(toks, -2)
-        mask = torch.ones(tok.shape[:-1], dtype=torch.bool, device=tok.device)
         if self.graph:
-            try:
-                nf, nt, edge = (agents[k] for k in GRAPH_TOKENS)
-            except KeyError as err:
-                raise KeyError(f"CACOMAgent with entity tokens needs agents entries {GRAPH_TOKENS} "
-                               f"(env info_mode='graph'); missing {err}") from None
             ent = self.entity_encoder(nf).unflatten(-1, (self.n_types, self.enc))
-            ent = ent.gather(-2, nt.long()[..., None, None].expand(*nt.shape, 1, self.enc)).squeeze(-2)
-            edge = edge.to(torch.bool)
-            live = agent_masks(agents)  # agents are entities 0..N-1; one that is not live is no token
-            if live is not None:
-                n, e = edge.shape[-2:]
-                edge = edge & torch.cat([live, live.new_ones(*live.shape[:-1], e - n)], -1).unsqueeze(-2)
-            tok, mask = torch.cat([tok, ent], -2), torch.cat([mask, edge], -1)
-        return tok * mask.unsqueeze(-1), mask
+            toks.append(ent.gather(-2, nt.long()[..., None, None].expand(*nt.shape, 1, self.enc)).squeeze(-2))
+        return torch.cat(toks, -2)
+
+    def tokens(self, agents) -> tuple[Tensor, Tensor]:
+        """Input tokens [*, N, S, enc] (segments, then entities), 0 where masked, and their mask [*, N, S]."""
+        mask = self.token_mask(agents)
+        return self.embed(*self._token_inputs(agents)) * mask.unsqueeze(-1), mask
+
+    def features(self, agents) -> tuple[Tensor, Tensor]:
+        """pre_comm's features [*, N, S, enc] and the token mask, computed for live agents only (0 for
+        the others: an agent that is not live sends, receives and predicts nothing)."""
+        live = agent_masks(agents)
+        if live is None:
+            tok, mask = self.tokens(agents)
+            return self.encode(tok, mask), mask
+        mask = self.token_mask(agents)
+        rows = live.reshape(-1).nonzero().squeeze(-1)
+
+        def pick(x: Tensor) -> Tensor:
+            return x.reshape(-1, *x.shape[live.dim():])[rows]
+        m = pick(mask)
+        f = self.encode(self.embed(*(pick(x) for x in self._token_inputs(agents))) * m.unsqueeze(-1), m)
+        feat = f.new_zeros(live.numel(), *f.shape[1:]).index_copy(0, rows, f)
+        return feat.view(*live.shape, *f.shape[1:]), mask
 
     def encode(self, tok: Tensor, mask: Tensor) -> Tensor:
         """pre_comm's feature self-attention over one agent's tokens, residual, feed-forward (residual)."""
@@ -151,9 +193,10 @@ class CACOMAgent(nn.Module):
         feat = feat + self.input_ff(feat)
         return feat * mask.unsqueeze(-1)
 
-    def make_request(self, feat: Tensor, h: Tensor) -> Tensor:
-        """Stage 1: request r_i [*, N, request_dim] from the GRU state and the features (quantised)."""
-        return self.req_quant(self.request(torch.cat([h, feat.flatten(-2)], -1)))
+    def make_request(self, feat: Tensor, h: Tensor, numel: int | None = None) -> Tensor:
+        """Stage 1: request r_i [*, N, request_dim] from the GRU state and the features (quantised;
+        ``numel`` as :class:`LSQQuantiser`'s)."""
+        return self.req_quant(self.request(torch.cat([h, feat.flatten(-2)], -1)), numel)
 
     def respond(self, feat: Tensor, mask: Tensor, request: Tensor) -> Tensor:
         """Stage 2: reply of sender j to receiver i [*, N_recv, N_send, response_dim] (before gate and quantiser)."""
@@ -180,9 +223,9 @@ class CACOMAgent(nn.Module):
             logits = self.gate(feat, mask, request)
         return cand & (logits[..., 0] > logits[..., 1])  # softmax(.)[0] > 0.5
 
-    def messages(self, reply: Tensor, link: Tensor) -> Tensor:
+    def messages(self, reply: Tensor, link: Tensor, numel: int | None = None) -> Tensor:
         """What receivers get [*, N_recv, N_send, response_dim]: quantised replies on kept links, else 0."""
-        return self.res_quant(reply * link.unsqueeze(-1))
+        return self.res_quant(reply * link.unsqueeze(-1), numel)
 
     def receive(self, feat: Tensor, mask: Tensor, msg: Tensor, link: Tensor, h: Tensor) -> tuple[Tensor, Tensor]:
         """after_comm: attention over own features and the messages, then the GRU. -> (Q [*, N, A], h_new)."""
@@ -197,7 +240,9 @@ class CACOMAgent(nn.Module):
         return self.q_head(h_new), h_new
 
     def predict_others(self, feat: Tensor, mask: Tensor, msg: Tensor, link: Tensor) -> Tensor:
-        """calculate_aux_loss's predictor: Q-values of every sender j from receiver i's view [*, N_recv, N_send, A]."""
+        """calculate_aux_loss's predictor: Q-values [*, N_send, A] of every sender j from receiver i's view,
+        for receivers' features feat [*, S, enc], mask [*, S], messages msg [*, N_send, response_dim] and
+        links [*, N_send] (``*``: any batch of receivers, such as [E, T, N_recv])."""
         k, v = self.pred_feat_kv(feat).chunk(2, -1)
         mk, mq, mv = self.pred_msg_kqv(msg).chunk(3, -1)
         x = masked_attention(mq, torch.cat([k, mk], -2), torch.cat([v, mv], -2), torch.cat([mask, link], -1))
@@ -207,23 +252,37 @@ class CACOMAgent(nn.Module):
     # -------------------------------------------------------------- steps
     def _comm_step(self, feat: Tensor, mask: Tensor, h: Tensor, init: Tensor, live: Tensor | None
                    ) -> dict[str, Tensor]:
-        """One step of the two-stage communication for every world and agent at once."""
+        """One step of the two-stage communication for every world and agent at once, computed for the
+        live receivers only: one that is not live receives nothing, keeps its GRU state and has Q = 0 (the
+        mixer's and the env's value for it), so each live receiver is a row with its N senders. Every
+        output has the full shape [*, N, ...]; a non-live receiver's request, reply, links and message are 0."""
+        lead, n, hidden = feat.shape[:-3], self.n_agents, self.hidden
+        w = lead.numel()
         h = torch.where(init.unsqueeze(-1), torch.zeros_like(h), h)
-        request = self.make_request(feat, h)
-        reply = self.respond(feat, mask, request)
-        cand = self.candidates(live, feat.shape[:-3])
-        link = self.links(feat, mask, request, cand)
-        msg = self.messages(reply, link)
-        q, h_new = self.receive(feat, mask, msg, link, h)
-        if live is not None:
-            h_new = torch.where(live.unsqueeze(-1), h_new, h)
-        return {"q": q, "h": h_new, "h_in": h, "request": request, "reply": reply, "link": link, "cand": cand,
-                "msg": msg}
+        live = torch.ones(*lead, n, dtype=torch.bool, device=feat.device) if live is None else live
+        rows = live.reshape(-1).nonzero().squeeze(-1)  # live (world, agent) pairs, world-major
+        world, me = rows // n, rows % n
+        feat_w, mask_w, live_w = feat.reshape(w, n, *feat.shape[-2:]), mask.reshape(w, n, -1), live.reshape(w, n)
+        feat_me, mask_me = feat_w.flatten(0, 1)[rows].unsqueeze(1), mask_w.flatten(0, 1)[rows].unsqueeze(1)
+        h_me = h.reshape(w * n, hidden)[rows].unsqueeze(1)  # [R, 1, hidden]: one receiver per row
+        feat_send, mask_send = feat_w[world], mask_w[world]  # [R, N_send, S, enc], [R, N_send, S]
+        request = self.make_request(feat_me, h_me, w * n * self.request.out_features)  # [R, 1, request_dim]
+        reply = self.respond(feat_send, mask_send, request)  # [R, 1, N_send, response_dim]
+        cand = self.candidates(live_w, torch.Size([w]))[world, me].unsqueeze(1)  # [R, 1, N_send]
+        link = self.links(feat_send, mask_send, request, cand)
+        msg = self.messages(reply, link, w * n * n * reply.shape[-1])
+        q, h_new = self.receive(feat_me, mask_me, msg, link, h_me)
+
+        def full(x: Tensor) -> Tensor:  # rows [R, 1, ...] -> [*, N, ...], 0 where not live
+            x = x.squeeze(1)
+            return x.new_zeros(w * n, *x.shape[1:]).index_copy(0, rows, x).view(*lead, n, *x.shape[1:])
+        h_out = h.reshape(w * n, hidden).index_copy(0, rows, h_new.squeeze(1)).view_as(h)
+        return {"q": full(q), "h": h_out, "h_in": h, "request": full(request), "reply": full(reply),
+                "link": full(link), "cand": full(cand), "msg": full(msg)}
 
     def step(self, agents, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
         """agents [*, N], h [*, N, hidden], is_init [*] / [*, 1] / [*, N] -> (Q [*, N, A], h_new)."""
-        tok, mask = self.tokens(agents)
-        feat = self.encode(tok, mask)
+        feat, mask = self.features(agents)
         out = self._comm_step(feat, mask, h, AgentNet._agent_mask(is_init, feat.shape[:-2]), agent_masks(agents))
         return out["q"], out["h"]
 
@@ -231,8 +290,7 @@ class CACOMAgent(nn.Module):
         """agents [*, T, N] -> every per-step quantity stacked on dim -3 of the agent dim (``q`` [*, T, N, A],
         ``link`` [*, T, N, N], ...), plus ``feat``, ``mask`` and ``h_last``. Features are computed for all
         steps at once; the recurrence (requests read h) loops over T."""
-        tok, mask = self.tokens(agents)
-        feat = self.encode(tok, mask)  # [*, T, N, S, enc]
+        feat, mask = self.features(agents)  # [*, T, N, S, enc]
         t_dim = feat.dim() - 4
         init = AgentNet._agent_mask(is_init, feat.shape[:-2])
         live = agent_masks(agents)
