@@ -16,6 +16,8 @@ Links: every ordered pair of distinct agents is a candidate link, as in the orig
 to all n_agents - 1 others; only the learned gate prunes), not the env's sensing edges. An agent that is
 not live (``valid & active``: acting this step, not finished) sends no message and receives none, is no
 entity token of another agent, keeps its GRU state, and contributes Q = 0 to the mixer (as in QMIX).
+So only live agents' rows are computed (their features, communication steps and prediction loss; about
+45 % of the rows in the async env), and the outputs are 0 elsewhere.
 Before ``start_train_gate`` frames every candidate link is kept (the learner's ``all_through``).
 
 Losses (``cacom_learner.py``): the QMIX TD loss (double Q, hard target copies every 200 episodes) plus
