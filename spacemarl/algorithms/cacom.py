@@ -250,7 +250,7 @@ class CACOM(ValueDecomposition):
         computed for the receivers that have a live sender only (each a row [N_send, A])."""
         recv = parts["cand"].any(-1).nonzero(as_tuple=True)  # (episode, step, receiver)
         pred = net.predict_others(*(parts[k][recv] for k in ("feat", "mask", "msg", "link")))
-        pairs = parts["cand"][recv].unsqueeze(-1).expand_as(pred)  # every live sender (cacom_agent.py: all n - 1)
+        pairs = parts["cand"][recv].unsqueeze(-1).expand_as(pred)  # every live sender but the receiver
         if not bool(pairs.any()):
             return pred.sum() * 0.0
         target_q = parts["q"].detach()[recv[:2]]  # [R, N_send, A]: the senders' Q at the receiver's step

@@ -23,7 +23,8 @@ class LSQQuantiser(nn.Module):
 
     forward:  q(x) = round(clamp(x / s, -Q, Q)) * s  with Q = 2^(bits-1) - 1
     gradient: round is straight-through, so dq/dx = 1 inside [-Q s, Q s] and 0 outside; dq/ds =
-              g (round(x/s) - x/s) inside, g (+-Q) outside, with LSQ's scale g = 1 / sqrt(Q numel(x)).
+              g (round(x/s) - x/s) inside, g (+-Q) outside, with LSQ's scale g = 1 / sqrt(Q numel(x))
+              (``numel`` overrides numel(x) where x is the live part of a larger, otherwise zero tensor).
     """
 
     def __init__(self, bits: int):
@@ -165,18 +166,16 @@ class CACOMAgent(nn.Module):
         return torch.cat(toks, -2)
 
     def tokens(self, agents) -> tuple[Tensor, Tensor]:
-        """Input tokens [*, N, S, enc] (segments, then entities), 0 where masked, and their mask [*, N, S]."""
+        """Input tokens [*, N, S, enc] (segments, then entities), 0 where masked, and their mask [*, N, S], for
+        every row (:meth:`features` embeds the live rows only)."""
         mask = self.token_mask(agents)
         return self.embed(*self._token_inputs(agents)) * mask.unsqueeze(-1), mask
 
     def features(self, agents) -> tuple[Tensor, Tensor]:
         """pre_comm's features [*, N, S, enc] and the token mask, computed for live agents only (0 for
         the others: an agent that is not live sends, receives and predicts nothing)."""
-        live = agent_masks(agents)
-        if live is None:
-            tok, mask = self.tokens(agents)
-            return self.encode(tok, mask), mask
-        mask = self.token_mask(agents)
+        mask, live = self.token_mask(agents), agent_masks(agents)
+        live = torch.ones(mask.shape[:-1], dtype=torch.bool, device=mask.device) if live is None else live
         rows = live.reshape(-1).nonzero().squeeze(-1)
 
         def pick(x: Tensor) -> Tensor:
@@ -254,8 +253,9 @@ class CACOMAgent(nn.Module):
                    ) -> dict[str, Tensor]:
         """One step of the two-stage communication for every world and agent at once, computed for the
         live receivers only: one that is not live receives nothing, keeps its GRU state and has Q = 0 (the
-        mixer's and the env's value for it), so each live receiver is a row with its N senders. Every
-        output has the full shape [*, N, ...]; a non-live receiver's request, reply, links and message are 0."""
+        TD loss multiplies it by live, and the env replaces its action by null), so each live receiver is
+        a row with its N senders. Every output has the full shape [*, N, ...]; a non-live receiver's
+        request, reply, links and message are 0."""
         lead, n, hidden = feat.shape[:-3], self.n_agents, self.hidden
         w = lead.numel()
         h = torch.where(init.unsqueeze(-1), torch.zeros_like(h), h)
@@ -289,7 +289,9 @@ class CACOMAgent(nn.Module):
     def sequence_parts(self, agents, h0: Tensor, is_init: Tensor) -> dict[str, Tensor]:
         """agents [*, T, N] -> every per-step quantity stacked on dim -3 of the agent dim (``q`` [*, T, N, A],
         ``link`` [*, T, N, N], ...), plus ``feat``, ``mask`` and ``h_last``. Features are computed for all
-        steps at once; the recurrence (requests read h) loops over T."""
+        steps at once; the recurrence (requests read h) loops over T. Rows of agents that are not live
+        hold 0 (``feat``, ``request``, ``reply``, ``q``), not that agent's values: a consumer masks them
+        by ``cand`` or liveness, as every one here does."""
         feat, mask = self.features(agents)  # [*, T, N, S, enc]
         t_dim = feat.dim() - 4
         init = AgentNet._agent_mask(is_init, feat.shape[:-2])

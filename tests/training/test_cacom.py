@@ -316,13 +316,14 @@ def all_rows_step(net, feat, mask, h, init, live):
             "link": link, "cand": cand, "msg": msg}
 
 
+@pytest.mark.parametrize("bits", [2, 0])
 @pytest.mark.parametrize("gate_open", [True, False])
-def test_only_live_receivers_are_computed_and_match_computing_every_receiver(gate_open):
+def test_only_live_receivers_are_computed_and_match_computing_every_receiver(gate_open, bits):
     """4 worlds x 4 steps with random liveness, one step where nobody is live and two episode starts: the
     sequence's Q (live agents), states, links and messages, and the gradients of a loss on them with
     respect to h0 and every parameter (the quantisers' step sizes included), equal the all-receivers
-    computation's."""
-    net = agent_net()
+    computation's (quantised messages, and unquantised with ``bits=0``)."""
+    net = agent_net(bits=bits)
     net.gate_open.fill_(gate_open)
     with torch.no_grad():  # a gate that prunes some links and keeps others
         net.gate.out.bias.zero_()
