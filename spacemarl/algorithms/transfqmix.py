@@ -9,7 +9,8 @@ The hidden token is the recurrent state: zero at an episode start, carried betwe
 unchanged at steps where the agent is not live, i.e. not ``valid & active``: those rows are not
 computed, about half of them in the async env). x_ij are the entity graph's node features (SPEC 4:
 [p_j - p_i, v_j - v_i, goal_j - p_i], type embedded), and ``edge_mask`` is the attention mask: an
-entity outside agent i's sensing range, or an agent that is not live, is no key of i's attention.
+entity outside agent i's sensing range, or an agent that is not live, is no key of i's attention
+(and, since it would change nothing, no token: only attended entities are embedded and computed).
 The own-observation token o_i (our addition; the entity graph holds no absolute state of agent i,
 its own node is not an edge) is always attended.
 Fallback for env families without ``node_features`` (``info_mode`` local/global, ``env=rover_tower``):
@@ -84,6 +85,16 @@ class TransfQMixConfig(OffPolicyConfig):
     td_lambda: float = 0.6  # tq: td_lambda
 
 
+def attended_first(mask: Tensor, rows: Tensor | None = None) -> Tensor:
+    """Indices [*, K'] of each row's attended keys (mask [*, K] True), in order, then masked ones as padding;
+    K' is the most keys a row attends, over the rows where ``rows`` [*] is True (every row: None)."""
+    count = mask.sum(-1)
+    if rows is not None:
+        count = count.masked_fill(~rows, 0)
+    k = int(count.max()) if count.numel() else 0
+    return torch.argsort((~mask).to(torch.uint8), dim=-1, stable=True)[..., :k]
+
+
 class TransformerBlock(nn.Module):
     """Post-norm block as in pymarl_transformers' layer/transformer.py: ``heads`` heads of width ``emb``
     each, x = LN(Attn(x) + x), x = LN(FF(x) + x). Queries are the first ``n_out`` tokens (all: None);
@@ -154,7 +165,12 @@ class TransfAgent(nn.Module):
         return torch.zeros(*batch_shape, n_agents, self.emb, device=device or self.q.weight.device)
 
     def tokens(self, agents) -> tuple[Tensor, Tensor]:
-        """Input tokens [*, N, K, emb] (own observation, then the entities) and their key mask [*, N, K]."""
+        """Input tokens [*, N, 1 + K', emb] (own observation, then the entities) and their key mask.
+
+        Only the entities some row attends are tokens: a masked entity is no key of either block, and its
+        block-1 output is read only as a masked key of block 2, so it changes nothing (values or gradients).
+        Each row's attended entities come first, in their order; K' is the most that any computed row
+        (a live one; every row without masks) attends, and rows attending fewer have masked padding."""
         obs_tok = self.obs_embed(agents["observation"]).unsqueeze(-2)
         if not self.graph:
             return obs_tok, torch.ones(obs_tok.shape[:-1], dtype=torch.bool, device=obs_tok.device)
@@ -168,6 +184,9 @@ class TransfAgent(nn.Module):
         if live is not None:
             n, e = edge.shape[-2:]
             edge = edge & torch.cat([live, live.new_ones(*live.shape[:-1], e - n)], -1).unsqueeze(-2)
+        idx = attended_first(edge, live)
+        edge, nt = edge.gather(-1, idx), nt.gather(-1, idx)
+        nf = nf.gather(-2, idx.unsqueeze(-1).expand(*idx.shape, nf.shape[-1]))
         ent_tok = self.entity_embed(nf) + self.type_embed(nt)
         return torch.cat([obs_tok, ent_tok], -2), torch.cat([edge.new_ones(*edge.shape[:-1], 1), edge], -1)
 
@@ -183,8 +202,13 @@ class TransfAgent(nn.Module):
         return h_rows.index_copy(0, rows, out).view(*lead, self.emb)
 
     def _transform(self, h: Tensor, tok: Tensor, mask: Tensor) -> Tensor:
-        """The new hidden token of rows h [M, emb] with tokens [M, K, emb] and key mask [M, K]."""
-        x = torch.cat([h.unsqueeze(-2), tok], -2)
+        """The new hidden token of rows h [M, emb] with tokens [M, K, emb] and key mask [M, K]; the tokens after
+        the last one any of these rows attends change nothing and are left out (:meth:`tokens` puts the
+        attended ones first, so this keeps the most that one of the rows attends)."""
+        attended = mask.any(0).nonzero()
+        k = int(attended.max()) + 1 if attended.numel() else 0
+        x = torch.cat([h.unsqueeze(-2), tok[:, :k]], -2)
+        mask = mask[:, :k]
         return self.transformer(x, torch.cat([mask.new_ones(mask.shape[0], 1), mask], -1), n_out=1)[:, 0]
 
     def step(self, agents, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:

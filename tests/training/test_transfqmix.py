@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from spacemarl.algorithms.random import RandomConfig
+from spacemarl.algorithms import transfqmix
 from spacemarl.algorithms.transfqmix import TransfAgent, TransfMixer, TransfQMixConfig
 from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import AsyncEnvConfig, EnvConfig
@@ -166,6 +167,41 @@ def test_only_live_rows_are_computed_and_match_computing_every_row():
     for a, b in zip(g_rows, g_ref):
         assert (a is None) == (b is None) and (a is None or torch.allclose(a, b, atol=1e-5))
     assert g_rows[0][0].abs().sum() == 0 and g_rows[0][2:].abs().sum() > 0  # episode 0 starts from zero
+
+
+def test_only_attended_entities_are_tokens_and_match_keeping_every_entity(monkeypatch):
+    """Entities no computed row attends are dropped from the tokens; values and gradients equal the agent
+    with every entity a (masked) token, to float rounding (the softmax sums have fewer terms)."""
+    net = TransfAgent(obs_dim=6, n_actions=5, emb=16, heads=2, depth=2, ff_mult=4, entity_features=6, n_types=4)
+    g = torch.Generator().manual_seed(5)
+    e, k = 4, 9  # episodes, entities
+    seq = {"observation": torch.randn(e, 4, 3, 6, generator=g), "node_features": torch.randn(e, 4, 3, k, 6, generator=g),
+           "node_type": torch.randint(0, 4, (e, 4, 3, k), generator=g),
+           "edge_mask": torch.rand(e, 4, 3, k, generator=g) < 0.25}
+    live = torch.rand(e, 4, 3, generator=g) < 0.6
+    seq["edge_mask"][:, 2] = False  # a step where no row attends any entity
+    seq["edge_mask"][~live] = True  # rows that are not live attend everything: they must not set K'
+    seq["active"] = live
+    is_init = torch.zeros(e, 4, dtype=torch.bool)
+    is_init[:, 0] = True
+    h0 = torch.zeros(e, 3, 16, requires_grad=True)
+    sender = torch.cat([live, torch.ones(e, 4, k - 3, dtype=torch.bool)], -1).unsqueeze(-2)  # agents 0..2
+    attended = (seq["edge_mask"] & sender).sum(-1)
+    assert attended[~live].max() > attended[live].max() > 0
+    assert net.tokens(seq)[0].shape[-2] == 1 + attended[live].max()  # K': the most a live row attends
+    q, h_last, hs = net.sequence_states(seq, h0, is_init)
+    every = lambda mask, rows=None: torch.arange(mask.shape[-1]).expand(mask.shape)  # noqa: E731
+    monkeypatch.setattr(transfqmix, "attended_first", every)
+    assert net.tokens(seq)[0].shape[-2] == 1 + k
+    q_ref, h_ref, hs_ref = net.sequence_states(seq, h0, is_init)
+    assert torch.allclose(q, q_ref, atol=1e-5) and torch.allclose(hs, hs_ref, atol=1e-5)
+    assert torch.allclose(h_last, h_ref, atol=1e-5)
+    wrt = [h0, *net.parameters()]
+    loss = lambda qq, hh: (qq * live.unsqueeze(-1)).square().sum() + hh.square().sum()  # noqa: E731
+    g_c = torch.autograd.grad(loss(q, hs), wrt, allow_unused=True)
+    g_ref = torch.autograd.grad(loss(q_ref, hs_ref), wrt, allow_unused=True)
+    for a, b in zip(g_c, g_ref):
+        assert (a is None) == (b is None) and (a is None or torch.allclose(a, b, atol=1e-4))
 
 
 # ---------------------------------------------------------------- runs
