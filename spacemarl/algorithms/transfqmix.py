@@ -10,7 +10,8 @@ unchanged at steps where the agent is not live, i.e. not ``valid & active``: tho
 computed, about half of them in the async env). x_ij are the entity graph's node features (SPEC 4:
 [p_j - p_i, v_j - v_i, goal_j - p_i], type embedded), and ``edge_mask`` is the attention mask: an
 entity outside agent i's sensing range, or an agent that is not live, is no key of i's attention
-(and, since it would change nothing, no token: only attended entities are embedded and computed).
+(and, since it would change nothing, it is dropped where it can be: each row's attended entities come
+first, and only as many columns as the most any live row attends are embedded and computed).
 The own-observation token o_i (our addition; the entity graph holds no absolute state of agent i,
 its own node is not an edge) is always attended.
 Fallback for env families without ``node_features`` (``info_mode`` local/global, ``env=rover_tower``):
@@ -87,7 +88,8 @@ class TransfQMixConfig(OffPolicyConfig):
 
 def attended_first(mask: Tensor, rows: Tensor | None = None) -> Tensor:
     """Indices [*, K'] of each row's attended keys (mask [*, K] True), in order, then masked ones as padding;
-    K' is the most keys a row attends, over the rows where ``rows`` [*] is True (every row: None)."""
+    K' is the most keys a row attends, over the rows where ``rows`` [*] is True (every row: None). A row
+    outside ``rows`` that attends more than K' keys loses some: only use it for rows nobody computes."""
     count = mask.sum(-1)
     if rows is not None:
         count = count.masked_fill(~rows, 0)
@@ -167,10 +169,11 @@ class TransfAgent(nn.Module):
     def tokens(self, agents) -> tuple[Tensor, Tensor]:
         """Input tokens [*, N, 1 + K', emb] (own observation, then the entities) and their key mask.
 
-        Only the entities some row attends are tokens: a masked entity is no key of either block, and its
-        block-1 output is read only as a masked key of block 2, so it changes nothing (values or gradients).
-        Each row's attended entities come first, in their order; K' is the most that any computed row
-        (a live one; every row without masks) attends, and rows attending fewer have masked padding."""
+        Each row's attended entities come first, in their order, then masked padding, cut to K' columns:
+        the most that any computed row (a live one; every row without masks) attends. A masked entity is
+        a masked key of every block, and its outputs are read only as masked keys of later blocks, so
+        dropping it changes no value or gradient. A row that is not live may lose attended entities
+        here: its tokens are not used (:meth:`_core` keeps its h)."""
         obs_tok = self.obs_embed(agents["observation"]).unsqueeze(-2)
         if not self.graph:
             return obs_tok, torch.ones(obs_tok.shape[:-1], dtype=torch.bool, device=obs_tok.device)
