@@ -6,8 +6,8 @@ from dataclasses import replace
 import pytest
 import torch
 
-from spacemarl.algorithms.random import RandomConfig
 from spacemarl.algorithms import transfqmix
+from spacemarl.algorithms.random import RandomConfig
 from spacemarl.algorithms.transfqmix import TransfAgent, TransfMixer, TransfQMixConfig
 from spacemarl.config import BUDGETS, LoggerConfig, ModelConfig, RunConfig, validate
 from spacemarl.envs import AsyncEnvConfig, EnvConfig
