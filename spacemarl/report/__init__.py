@@ -14,7 +14,8 @@ import math
 import shlex
 from pathlib import Path
 
-from spacemarl.report.carry import CARRIED_COLUMN, Carried, carry_into, provenance_lines, read_carried
+from spacemarl.report.carry import (CARRIED_COLUMN, SEED_IDS_COLUMN, UNKNOWN_SEED, Carried, carry_into,
+                                   merge_seeds, provenance_lines, read_carried)
 from spacemarl.report.cells import (CellResult, _ordered, _split_row, evaluate_entry, matches, parse_printed,
                                     thesis_values)
 from spacemarl.report.collect import NON_CELL_KEYS, Job, collect_jobs, override_map, read_manifest
@@ -78,7 +79,8 @@ def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sw
 
 def _carried_header(results: list[CellResult], carried: Carried | None) -> list[str]:
     sources = _ordered(r.carried_from for r in results if r.carried_from)
-    return hard_breaks(provenance_lines(carried, sources)) + [""] if sources else []
+    partly = any(r.carried_seeds for r in results)
+    return hard_breaks(provenance_lines(carried, sources, partly)) + [""] if sources else []
 
 
 def rerun_command(job: Job, sweep_dir: Path) -> str:
@@ -93,13 +95,14 @@ def render_csv(table: Table, results: list[CellResult]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["table", "row", "column", "status", "ours_mean", "ours_std", "seeds_ok", "seeds_expected",
-                "seed_values", "thesis", "thesis_value", "problems", CARRIED_COLUMN])
+                "seed_values", "thesis", "thesis_value", "problems", CARRIED_COLUMN, SEED_IDS_COLUMN])
     for r in results:
         w.writerow([table.name, r.entry.row, r.entry.column, r.state,
                     "" if not r.values else repr(r.mean), "" if math.isnan(r.std) else repr(r.std),
                     len(r.values), r.expected, ";".join(repr(v) for v in r.values),
                     "" if r.thesis is None else r.thesis, "" if r.thesis is None else repr(parse_printed(r.thesis)),
-                    " / ".join(r.problems), r.carried_from])
+                    " / ".join(r.problems), r.carried_from,
+                    "" if UNKNOWN_SEED in r.seeds_ok else ";".join(r.seeds_ok)])
     return buf.getvalue()
 
 
@@ -134,8 +137,11 @@ def write_report(sweep_dir: str | Path, table: str | None = None, carry_over: st
         results.append(r)
     carried = read_carried(carry_over, name, sweep_dir) if carry_over is not None else None
     for r in results:
-        if carried is not None and r.state == "not run" and (r.entry.row, r.entry.column) in carried.cells:
-            carry_into(r, carried.cells[(r.entry.row, r.entry.column)])
+        row = None if carried is None else carried.cells.get((r.entry.row, r.entry.column))
+        if row is not None and r.state == "not run":
+            carry_into(r, row)
+        elif row is not None:  # this sweep ran the cell: it may still lack seeds the published one has
+            merge_seeds(r, row)
     if spec.figure == "curves":  # a curve whose method this sweep did not run (e.g. fig3_3 without methods=all)
         results = [r for r in results if r.state != "not run"]
     md = render_markdown(spec, results, jobs, sweep_dir, carried)

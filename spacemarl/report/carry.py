@@ -11,6 +11,11 @@ Carrying over from the report this same sweep published before is allowed, so on
 rerun as cells finish: then only that report's own carried cells and carried provenance are taken
 (the rest are this sweep's, read afresh). A carried cell that was ``incomplete`` is not carried: its
 run is lost, and it reads ``not run`` until a sweep runs it.
+
+A cell the new sweep ran for some seeds only (seed 1, say, when seed 0 ran in a sitting whose directory
+is lost) also takes the published values and failures of the seeds it did not run, and names them
+(``0.25 ± 0.01 (seed 0 †)``). That needs the published row's ``seed_ids`` column (the seed of each value
+in ``seed_values``); a row without it (reports written before that column) is carried whole or not at all.
 """
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ from pathlib import Path
 MARK = "†"
 CARRIED_COLUMN = "carried_from"  # report.csv column: the published folder a carried cell came from, else ""
 CARRIED_STATES = ("ok", "partial", "undefined", "failed")
+SEED_IDS_COLUMN = "seed_ids"  # report.csv column: the seed of each value in seed_values, ';'-separated
+UNKNOWN_SEED = "?"  # a carried value whose seed the published report did not record
 
 
 @dataclass
@@ -78,12 +85,60 @@ def read_carried(path: str | Path, table: str, sweep_dir: Path) -> Carried:
     return Carried(cells=cells, provenance=provenance)
 
 
+def _values(row: dict) -> list[float]:
+    return [float(v) for v in row["seed_values"].split(";") if v]
+
+
+def _problems(row: dict) -> list[str]:
+    return [p for p in row["problems"].split(" / ") if p]
+
+
+def published_seed_ids(row: dict) -> list[str] | None:
+    """The seed of each published value, or None where the row does not record them."""
+    ids = [s for s in (row.get(SEED_IDS_COLUMN) or "").split(";") if s]
+    values = _values(row)
+    if not ids or UNKNOWN_SEED in ids:
+        return None
+    if len(ids) != len(values):
+        raise ValueError(f"published report.csv row {row['row']!r} / {row['column']!r}: {len(ids)} seed_ids "
+                         f"({row[SEED_IDS_COLUMN]!r}) for {len(values)} seed_values ({row['seed_values']!r})")
+    return ids
+
+
+def _problem_seed(problem: str) -> str | None:
+    """'seed 1: failed (...)' -> '1'."""
+    head = problem.split(":", 1)[0]
+    return head[len("seed "):] if head.startswith("seed ") else None
+
+
+def merge_seeds(result, row: dict) -> bool:
+    """Add to a CellResult that the new sweep ran the published seeds it did not run (their values and
+    failures); returns whether any was added. Nothing is added where the row records no seed ids."""
+    ids = published_seed_ids(row)
+    if ids is None:
+        return False
+    ran = {*result.seeds_ok, *result.undefined, *result.incomplete,
+           *(_problem_seed(p) for p in result.problems)}
+    taken = [(s, v) for s, v in zip(ids, _values(row)) if s not in ran]
+    failures = [p for p in _problems(row) if _problem_seed(p) not in ran and _problem_seed(p) is not None]
+    if not taken and not failures:
+        return False
+    order = lambda s: (len(s), s)  # noqa: E731 - the order evaluate_entry gives seeds
+    pairs = sorted([*zip(result.seeds_ok, result.values), *taken], key=lambda p: order(p[0]))
+    result.seeds_ok, result.values = [s for s, _ in pairs], [v for _, v in pairs]
+    result.problems = result.problems + failures
+    result.expected += len(taken) + len(failures)
+    result.carried_seeds = sorted([s for s, _ in taken] + [_problem_seed(p) for p in failures], key=order)
+    result.carried_from = row[CARRIED_COLUMN]
+    return True
+
+
 def carry_into(result, row: dict) -> None:
     """Fill a CellResult that the new sweep did not run from a published report.csv row."""
-    values = [float(v) for v in row["seed_values"].split(";") if v]
-    problems = [p for p in row["problems"].split(" / ") if p]
+    values, problems = _values(row), _problems(row)
     expected = int(row["seeds_expected"])
-    result.values, result.seeds_ok, result.problems = values, [f"carried {i}" for i in range(len(values))], problems
+    ids = published_seed_ids(row) or [UNKNOWN_SEED] * len(values)
+    result.values, result.seeds_ok, result.problems = values, ids, problems
     missing = [f"carried {i}" for i in range(max(0, expected - len(values) - len(problems)))]
     if row["status"] == "partial" and not problems:  # seeds without a value, no failure: they were incomplete
         result.incomplete = missing
@@ -93,8 +148,10 @@ def carry_into(result, row: dict) -> None:
     result.carried_from = row[CARRIED_COLUMN]
 
 
-def provenance_lines(carried: Carried, sources: list[str]) -> list[str]:
+def provenance_lines(carried: Carried, sources: list[str], partly: bool = False) -> list[str]:
     """The report's paragraph on its carried cells: where they came from, then that report's provenance."""
     where = ", ".join(f"`{s}`" for s in sources)
+    seeds = (f" A cell that names seeds with {MARK} (`seed 0 {MARK}`) ran here for its other seeds and takes "
+             f"the named ones from there." if partly else "")
     return [f"Cells marked {MARK} are carried over from the report published in {where}: their run directories "
-            f"are not in this sweep. That report's provenance:", *carried.provenance]
+            f"are not in this sweep.{seeds} That report's provenance:", *carried.provenance]

@@ -78,6 +78,7 @@ class CellResult:
     expected: int = 0
     thesis: str | None = None
     carried_from: str = ""  # the published report this cell was carried over from (spacemarl.report.carry)
+    carried_seeds: list[str] = field(default_factory=list)  # where only some seeds were: those seeds
 
     @property
     def state(self) -> str:
@@ -102,6 +103,9 @@ class CellResult:
         return math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
 
     def text(self) -> str:
+        if self.carried_seeds:
+            many = "s" if len(self.carried_seeds) > 1 else ""
+            return self._text() + f" (seed{many} {', '.join(self.carried_seeds)} {MARK})"
         return self._text() + (f" {MARK}" if self.carried_from else "")
 
     def _text(self) -> str:

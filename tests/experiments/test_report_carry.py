@@ -114,3 +114,60 @@ def test_a_curves_report_carries_final_values_and_says_where_the_curve_is(tmp_pa
     assert r[("Final reward", "DGN")]["seed_values"] == "1.0;2.0" and r[("Final reward", "DGN")]["carried_from"]
     assert r[("Final reward", "VDN")]["carried_from"] == "" and out["carried_cells"] == 4
     assert (new / "report.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_cell_run_for_some_seeds_takes_the_published_values_of_the_others(tmp_path):
+    """Seed 0 ran in a sitting whose directory is lost; a new sweep runs seed 1. The cell is both: seed 0's
+    published value (named, marked) beside seed 1's new one, in seed order; a published failure of a seed the
+    new sweep did not run stays a failure; a seed both ran is the new sweep's; a row without seed ids (a
+    report written before that column) is not merged; republishing is idempotent."""
+    docs = tmp_path / "docs"
+    old = sweep_with(tmp_path / "old", {(0, 0): 10.0, (28, 0): 7.0, (28, 1): "error", (45, 0): 2.0,
+                                        (54, 0): 8.0}, "python -m spacemarl.run old")
+    make_job(old, BASE + ["env.inclination_deg=0", "seed=1"])  # killed: incomplete
+    report_main([str(old), "--quiet", "--publish", str(docs)])
+    assert rows(old)[("Average reward", "0°")]["seed_ids"] == "0"
+    published = docs / "table3_3" / "report.csv"
+    with open(published, newline="") as f:  # 45°: as a report written before the seed_ids column
+        table = list(csv.DictReader(f))
+    for row in table:
+        if row["column"] == "45°":
+            row["seed_ids"] = ""
+    with open(published, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(table[0]))
+        w.writeheader()
+        w.writerows(table)
+
+    new = sweep_with(tmp_path / "new", {(0, 1): 30.0, (28, 2): 5.0, (45, 1): 4.0, (54, 0): 9.0},
+                     "python -m spacemarl.run new")
+    out = write_report(new, carry_over=docs)
+    r = rows(new)
+    zero, inc28, inc45, inc54 = (r[("Average reward", f"{i}°")] for i in (0, 28, 45, 54))
+    assert (zero["status"], zero["seed_values"], zero["seed_ids"], zero["seeds_expected"]) == \
+        ("ok", "10.0;30.0", "0;1", "2")
+    assert zero["carried_from"] == str(docs / "table3_3")
+    assert (inc28["status"], inc28["seed_values"], inc28["seed_ids"], inc28["seeds_expected"]) == \
+        ("partial", "7.0;5.0", "0;2", "3")
+    assert inc28["problems"].startswith("seed 1: ")
+    assert (inc45["seed_values"], inc45["seed_ids"], inc45["carried_from"]) == ("4.0", "1", "")
+    assert (inc54["seed_values"], inc54["seed_ids"], inc54["carried_from"]) == ("9.0", "0", "")
+    md = out["markdown"]
+    line = next(ln for ln in md.splitlines() if ln.startswith("| ") and "Average reward" in ln)
+    assert "| 20.00 ± 14.14 (seed 0 †) · *170.10* |" in line, line
+    assert "(seeds 0, 1 †)" in line and "| 4.00 · *" in line and "| 9.00 · *" in line, line
+    assert "ran here for its other seeds" in md and "> Sitting: `python -m spacemarl.run old`" in md
+    assert report_main([str(new), "--quiet", "--carry-over", str(docs), "--publish", str(docs)]) == 0  # its jobs are ok
+    first_csv, first_md = (new / "report.csv").read_text(), (new / "report.md").read_text()
+    assert report_main([str(new), "--quiet", "--carry-over", str(docs), "--publish", str(docs)]) == 0
+    assert (new / "report.csv").read_text() == first_csv and (new / "report.md").read_text() == first_md
+
+
+def test_seed_ids_that_do_not_match_the_values_are_an_error(tmp_path):
+    docs = tmp_path / "docs"
+    old = sweep_with(tmp_path / "old", {(0, 0): 10.0, (0, 1): 20.0}, "python -m spacemarl.run old")
+    report_main([str(old), "--quiet", "--publish", str(docs)])
+    published = docs / "table3_3" / "report.csv"
+    published.write_text(published.read_text().replace(",0;1\n", ",0\n"))
+    new = sweep_with(tmp_path / "new", {(0, 2): 30.0}, "python -m spacemarl.run new")
+    with pytest.raises(ValueError, match=r"1 seed_ids \('0'\) for 2 seed_values"):
+        write_report(new, carry_over=docs)
