@@ -18,6 +18,8 @@ not live (``valid & active``: acting this step, not finished) sends no message a
 entity token of another agent, keeps its GRU state, and contributes Q = 0 to the mixer (as in QMIX).
 So only live agents' rows are computed (their features, communication steps and prediction loss; about
 45 % of the rows in the async env), and the outputs are 0 elsewhere.
+Only the tokens an agent has are computed (the compact tokens of :mod:`spacemarl.models.cacom_agent`:
+segments plus the few entities it senses, scattered back where a layer reads tokens by position).
 Before ``start_train_gate`` frames every candidate link is kept (the learner's ``all_through``).
 
 Losses (``cacom_learner.py``): the QMIX TD loss (double Q, hard target copies every 200 episodes) plus
@@ -264,8 +266,9 @@ class CACOM(ValueDecomposition):
         cand, link = parts["cand"], parts["link"]
         on = torch.where(onehot, cand, link)
         off = link & ~onehot
-        q_on, _ = net.receive(parts["feat"], parts["mask"], net.messages(parts["reply"], on), on, parts["h_in"])
-        q_off, _ = net.receive(parts["feat"], parts["mask"], net.messages(parts["reply"], off), off, parts["h_in"])
+        feat, mask, slot, h_in = parts["feat"], parts["mask"], parts["slot"], parts["h_in"]
+        q_on, _ = net.receive(feat, mask, net.messages(parts["reply"], on), on, h_in, slot)
+        q_off, _ = net.receive(feat, mask, net.messages(parts["reply"], off), off, h_in, slot)
         gain = q_on.max(-1).values - q_off.max(-1).values  # [E, T, N_recv]
         counts = (cand & onehot).any(-1)  # live receivers other than k, k live
         if bool(net.gate_open):
@@ -284,7 +287,7 @@ class CACOM(ValueDecomposition):
             labels, counts = self.gate_labels(net, parts, sender)
         if not bool(counts.any()):
             return None
-        logits = net.gate(parts["feat"], parts["mask"], parts["request"])  # [E, T, N_recv, N_send, 2]
+        logits = net.gate(parts["feat"], parts["mask"], parts["request"], parts["slot"])  # [E, T, N_recv, N_send, 2]
         logits = logits.gather(-2, sender[:, :, None, None, None].expand(e, t, net.n_agents, 1, 2)).squeeze(-2)
         ce = F.cross_entropy(logits[counts], labels[counts])
         self.optimize(ce, self.gate_optimizer, net.gate_parameters(), "gate")

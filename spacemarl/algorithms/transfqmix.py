@@ -45,6 +45,7 @@ from torch.nn import functional as F
 from spacemarl.algorithms import register_algorithm
 from spacemarl.errors import ConfigError, check_range
 from spacemarl.models.actor_critic import AgentNet, agent_masks
+from spacemarl.models.ops import attended_first
 from spacemarl.training.offpolicy import OffPolicyAlgorithm, OffPolicyConfig
 from spacemarl.training.ppo_update import masked_mean
 from spacemarl.training.td_lambda import lambda_returns
@@ -84,17 +85,6 @@ class TransfQMixConfig(OffPolicyConfig):
     mixer_heads: int = 4  # tq: mixer_heads
     mixer_depth: int = 2  # tq: mixer_depth
     td_lambda: float = 0.6  # tq: td_lambda
-
-
-def attended_first(mask: Tensor, rows: Tensor | None = None) -> Tensor:
-    """Indices [*, K'] of each row's attended keys (mask [*, K] True), in order, then masked ones as padding;
-    K' is the most keys a row attends, over the rows where ``rows`` [*] is True (every row: None). A row
-    outside ``rows`` that attends more than K' keys loses some: only use it for rows nobody computes."""
-    count = mask.sum(-1)
-    if rows is not None:
-        count = count.masked_fill(~rows, 0)
-    k = int(count.max()) if count.numel() else 0
-    return torch.argsort((~mask).to(torch.uint8), dim=-1, stable=True)[..., :k]
 
 
 class TransformerBlock(nn.Module):

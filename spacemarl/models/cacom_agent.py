@@ -3,6 +3,16 @@ agents and agent pairs: observation-segment and entity tokens, the two-stage com
 broadcast request, attention-personalised replies), the learned gate that prunes links, learned
 step-size quantisation of messages, and the GRU agent. The learner and its losses are
 :mod:`spacemarl.algorithms.cacom`, whose docstring writes the whole computation out.
+
+Compact tokens: an agent senses few of the entities (0.16 of 20 on average at N = 10), and a masked
+token is no key anywhere and 0 wherever tokens are flattened. So :meth:`CACOMAgent.features` keeps, per
+agent, its segment tokens and then only the entities it senses (``attended_first``: S' = segments + the
+most entities a live agent senses; each communication step drops the columns after the last one its
+live agents have).
+``slot`` [*, S'] says which of the S token positions each compact token is; the three layers that read
+tokens by position (the request's and the GRU input's flattened tokens, the gate's per-token scores) get
+them scattered back (:meth:`CACOMAgent.full_tokens`; masked positions 0, as before). Every value and
+gradient is the one of computing all S tokens. Tensors without ``slot`` (None) are in the full layout.
 """
 from __future__ import annotations
 
@@ -12,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from spacemarl.models.actor_critic import AgentNet, agent_masks
+from spacemarl.models.ops import attended_first
 
 GRAPH_TOKENS = ("node_features", "node_type", "edge_mask")
 
@@ -68,10 +79,14 @@ class CACOMGate(nn.Module):
         self.k, self.q = nn.Linear(encode_dim, encode_dim), nn.Linear(request_dim, encode_dim)
         self.out = nn.Linear(n_tokens, 2)
 
-    def forward(self, feat: Tensor, tmask: Tensor, request: Tensor) -> Tensor:
-        k = self.k(feat) * tmask.unsqueeze(-1)  # [*, N_send, S, enc]; a sender's missing tokens score 0
+    def forward(self, feat: Tensor, tmask: Tensor, request: Tensor, slot: Tensor | None = None) -> Tensor:
+        """``slot`` [*, N_send, S']: the token position of each compact token (None: feat is in the full layout)."""
+        k = self.k(feat) * tmask.unsqueeze(-1)  # [*, N_send, S', enc]; a sender's missing tokens score 0
         q = self.q(request)  # [*, N_recv, enc]
         scores = torch.einsum("...ie,...jse->...ijs", q, k)  # ExpGate: q . k per token, no scaling
+        if slot is not None:  # back to the S positions that self.out weighs (missing ones score 0)
+            at = slot.unsqueeze(-3).expand_as(scores)
+            scores = scores.new_zeros(*scores.shape[:-1], self.out.in_features).scatter(-1, at, scores)
         return self.out(scores)
 
 
@@ -171,19 +186,38 @@ class CACOMAgent(nn.Module):
         mask = self.token_mask(agents)
         return self.embed(*self._token_inputs(agents)) * mask.unsqueeze(-1), mask
 
-    def features(self, agents) -> tuple[Tensor, Tensor]:
-        """pre_comm's features [*, N, S, enc] and the token mask, computed for live agents only (0 for
-        the others: an agent that is not live sends, receives and predicts nothing)."""
+    def features(self, agents) -> tuple[Tensor, Tensor, Tensor]:
+        """pre_comm's features [*, N, S', enc] of the compact tokens (module docstring), their mask
+        [*, N, S'] and ``slot`` [*, N, S'] (each one's position among the S tokens), computed for live
+        agents only (features 0 for the others: an agent that is not live sends, receives and predicts
+        nothing; its mask may then lack entities)."""
         mask, live = self.token_mask(agents), agent_masks(agents)
         live = torch.ones(mask.shape[:-1], dtype=torch.bool, device=mask.device) if live is None else live
+        n_seg = self.n_segment_tokens
+        slot = torch.arange(n_seg, device=mask.device).expand(*mask.shape[:-1], n_seg)
+        if self.graph:  # segment tokens, then the entities each agent senses first
+            slot = torch.cat([slot, attended_first(mask[..., n_seg:], live) + n_seg], -1)
+        mask = mask.gather(-1, slot)
         rows = live.reshape(-1).nonzero().squeeze(-1)
 
         def pick(x: Tensor) -> Tensor:
             return x.reshape(-1, *x.shape[live.dim():])[rows]
-        m = pick(mask)
-        f = self.encode(self.embed(*(pick(x) for x in self._token_inputs(agents))) * m.unsqueeze(-1), m)
+        m, inputs = pick(mask), [pick(x) for x in self._token_inputs(agents)]
+        if self.graph:  # the compact entities' features and types
+            ent = pick(slot)[:, n_seg:] - n_seg
+            inputs[1] = inputs[1].gather(-2, ent.unsqueeze(-1).expand(*ent.shape, inputs[1].shape[-1]))
+            inputs[2] = inputs[2].gather(-1, ent)
+        f = self.encode(self.embed(*inputs) * m.unsqueeze(-1), m)
         feat = f.new_zeros(live.numel(), *f.shape[1:]).index_copy(0, rows, f)
-        return feat.view(*live.shape, *f.shape[1:]), mask
+        return feat.view(*live.shape, *f.shape[1:]), mask, slot
+
+    def full_tokens(self, x: Tensor, slot: Tensor | None) -> Tensor:
+        """Compact tokens x [*, S', d] at their positions of the S tokens [*, S, d] (0 elsewhere); x as it
+        is where ``slot`` is None. Exact: a row's slots are distinct, and x is 0 at its padding slots."""
+        if slot is None:
+            return x
+        at = slot.unsqueeze(-1).expand_as(x)
+        return x.new_zeros(*x.shape[:-2], self.n_tokens, x.shape[-1]).scatter(-2, at, x)
 
     def encode(self, tok: Tensor, mask: Tensor) -> Tensor:
         """pre_comm's feature self-attention over one agent's tokens, residual, feed-forward (residual)."""
@@ -192,10 +226,10 @@ class CACOMAgent(nn.Module):
         feat = feat + self.input_ff(feat)
         return feat * mask.unsqueeze(-1)
 
-    def make_request(self, feat: Tensor, h: Tensor, numel: int | None = None) -> Tensor:
+    def make_request(self, feat: Tensor, h: Tensor, numel: int | None = None, slot: Tensor | None = None) -> Tensor:
         """Stage 1: request r_i [*, N, request_dim] from the GRU state and the features (quantised;
         ``numel`` as :class:`LSQQuantiser`'s)."""
-        return self.req_quant(self.request(torch.cat([h, feat.flatten(-2)], -1)), numel)
+        return self.req_quant(self.request(torch.cat([h, self.full_tokens(feat, slot).flatten(-2)], -1)), numel)
 
     def respond(self, feat: Tensor, mask: Tensor, request: Tensor) -> Tensor:
         """Stage 2: reply of sender j to receiver i [*, N_recv, N_send, response_dim] (before gate and quantiser)."""
@@ -214,26 +248,28 @@ class CACOMAgent(nn.Module):
             cand = cand & live.unsqueeze(-1) & live.unsqueeze(-2)
         return cand
 
-    def links(self, feat: Tensor, mask: Tensor, request: Tensor, cand: Tensor) -> Tensor:
+    def links(self, feat: Tensor, mask: Tensor, request: Tensor, cand: Tensor, slot: Tensor | None = None) -> Tensor:
         """Candidate links the gate keeps (all before start_train_gate); no gradient, as when acting."""
         if bool(self.gate_open):
             return cand
         with torch.no_grad():
-            logits = self.gate(feat, mask, request)
+            logits = self.gate(feat, mask, request, slot)
         return cand & (logits[..., 0] > logits[..., 1])  # softmax(.)[0] > 0.5
 
     def messages(self, reply: Tensor, link: Tensor, numel: int | None = None) -> Tensor:
         """What receivers get [*, N_recv, N_send, response_dim]: quantised replies on kept links, else 0."""
         return self.res_quant(reply * link.unsqueeze(-1), numel)
 
-    def receive(self, feat: Tensor, mask: Tensor, msg: Tensor, link: Tensor, h: Tensor) -> tuple[Tensor, Tensor]:
+    def receive(self, feat: Tensor, mask: Tensor, msg: Tensor, link: Tensor, h: Tensor, slot: Tensor | None = None
+                ) -> tuple[Tensor, Tensor]:
         """after_comm: attention over own features and the messages, then the GRU. -> (Q [*, N, A], h_new)."""
         k, q, v = self.feat_kqv(feat).chunk(3, -1)
         mk, mq, mv = self.msg_kqv(msg).chunk(3, -1)
         keys = torch.cat([mask, link], -1)
         z = masked_attention(torch.cat([q, mq], -2), torch.cat([k, mk], -2), torch.cat([v, mv], -2), keys)
-        z = torch.cat([z[..., :self.n_tokens, :] + feat, z[..., self.n_tokens:, :]], -2) * keys.unsqueeze(-1)
-        x = self.to_rnn(z.flatten(-2))
+        s = feat.shape[-2]
+        own = self.full_tokens((z[..., :s, :] + feat) * mask.unsqueeze(-1), slot)
+        x = self.to_rnn(torch.cat([own, z[..., s:, :] * link.unsqueeze(-1)], -2).flatten(-2))
         lead = x.shape[:-1]
         h_new = self.rnn(x.reshape(-1, self.hidden), h.reshape(-1, self.hidden)).view(*lead, self.hidden)
         return self.q_head(h_new), h_new
@@ -249,29 +285,35 @@ class CACOMAgent(nn.Module):
         return self.pred_linear(x.flatten(-2)).unflatten(-1, (self.n_agents, self.n_actions))
 
     # -------------------------------------------------------------- steps
-    def _comm_step(self, feat: Tensor, mask: Tensor, h: Tensor, init: Tensor, live: Tensor | None
+    def _comm_step(self, feat: Tensor, mask: Tensor, slot: Tensor, h: Tensor, init: Tensor, live: Tensor | None
                    ) -> dict[str, Tensor]:
         """One step of the two-stage communication for every world and agent at once, computed for the
         live receivers only: one that is not live receives nothing, keeps its GRU state and has Q = 0 (the
         TD loss multiplies it by live, and the env replaces its action by null), so each live receiver is
         a row with its N senders. Every output has the full shape [*, N, ...]; a non-live receiver's
-        request, reply, links and message are 0."""
+        request, reply, links and message are 0. The compact tokens are trimmed after the last one this
+        step's live agents have (a sender that is not live may lose tokens: it is nobody's link)."""
         lead, n, hidden = feat.shape[:-3], self.n_agents, self.hidden
         w = lead.numel()
         h = torch.where(init.unsqueeze(-1), torch.zeros_like(h), h)
         live = torch.ones(*lead, n, dtype=torch.bool, device=feat.device) if live is None else live
+        sensed = mask[live].any(0)  # [S']: a token some live agent has (the segments always)
+        width = int(sensed.nonzero().max()) + 1 if bool(sensed.any()) else self.n_segment_tokens
+        feat, mask, slot = feat[..., :width, :], mask[..., :width], slot[..., :width]
         rows = live.reshape(-1).nonzero().squeeze(-1)  # live (world, agent) pairs, world-major
         world, me = rows // n, rows % n
         feat_w, mask_w, live_w = feat.reshape(w, n, *feat.shape[-2:]), mask.reshape(w, n, -1), live.reshape(w, n)
         feat_me, mask_me = feat_w.flatten(0, 1)[rows].unsqueeze(1), mask_w.flatten(0, 1)[rows].unsqueeze(1)
+        slot_w = slot.reshape(w, n, -1)
+        slot_me, slot_send = slot_w.flatten(0, 1)[rows].unsqueeze(1), slot_w[world]
         h_me = h.reshape(w * n, hidden)[rows].unsqueeze(1)  # [R, 1, hidden]: one receiver per row
         feat_send, mask_send = feat_w[world], mask_w[world]  # [R, N_send, S, enc], [R, N_send, S]
-        request = self.make_request(feat_me, h_me, w * n * self.request.out_features)  # [R, 1, request_dim]
+        request = self.make_request(feat_me, h_me, w * n * self.request.out_features, slot_me)  # [R, 1, request_dim]
         reply = self.respond(feat_send, mask_send, request)  # [R, 1, N_send, response_dim]
         cand = self.candidates(live_w, torch.Size([w]))[world, me].unsqueeze(1)  # [R, 1, N_send]
-        link = self.links(feat_send, mask_send, request, cand)
+        link = self.links(feat_send, mask_send, request, cand, slot_send)
         msg = self.messages(reply, link, w * n * n * reply.shape[-1])
-        q, h_new = self.receive(feat_me, mask_me, msg, link, h_me)
+        q, h_new = self.receive(feat_me, mask_me, msg, link, h_me, slot_me)
 
         def full(x: Tensor) -> Tensor:  # rows [R, 1, ...] -> [*, N, ...], 0 where not live
             x = x.squeeze(1)
@@ -282,28 +324,29 @@ class CACOMAgent(nn.Module):
 
     def step(self, agents, h: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:
         """agents [*, N], h [*, N, hidden], is_init [*] / [*, 1] / [*, N] -> (Q [*, N, A], h_new)."""
-        feat, mask = self.features(agents)
-        out = self._comm_step(feat, mask, h, AgentNet._agent_mask(is_init, feat.shape[:-2]), agent_masks(agents))
+        feat, mask, slot = self.features(agents)
+        out = self._comm_step(feat, mask, slot, h, AgentNet._agent_mask(is_init, feat.shape[:-2]), agent_masks(agents))
         return out["q"], out["h"]
 
     def sequence_parts(self, agents, h0: Tensor, is_init: Tensor) -> dict[str, Tensor]:
         """agents [*, T, N] -> every per-step quantity stacked on dim -3 of the agent dim (``q`` [*, T, N, A],
-        ``link`` [*, T, N, N], ...), plus ``feat``, ``mask`` and ``h_last``. Features are computed for all
+        ``link`` [*, T, N, N], ...), plus ``feat``, ``mask``, ``slot`` (compact tokens) and ``h_last``. Features are computed for all
         steps at once; the recurrence (requests read h) loops over T. Rows of agents that are not live
         hold 0 (``feat``, ``request``, ``reply``, ``q``), not that agent's values: a consumer masks them
         by ``cand`` or liveness, as every one here does."""
-        feat, mask = self.features(agents)  # [*, T, N, S, enc]
+        feat, mask, slot = self.features(agents)  # [*, T, N, S', enc]
         t_dim = feat.dim() - 4
         init = AgentNet._agent_mask(is_init, feat.shape[:-2])
         live = agent_masks(agents)
         h, outs = h0, []
         lives = [None] * feat.shape[t_dim] if live is None else live.unbind(t_dim)
-        for f_t, m_t, i_t, l_t in zip(feat.unbind(t_dim), mask.unbind(t_dim), init.unbind(t_dim), lives):
-            o = self._comm_step(f_t, m_t, h, i_t, l_t)
+        for f_t, m_t, s_t, i_t, l_t in zip(feat.unbind(t_dim), mask.unbind(t_dim), slot.unbind(t_dim),
+                                           init.unbind(t_dim), lives):
+            o = self._comm_step(f_t, m_t, s_t, h, i_t, l_t)
             h = o["h"]
             outs.append(o)
         parts = {k: torch.stack([o[k] for o in outs], t_dim) for k in outs[0]}
-        parts.update(feat=feat, mask=mask, h_last=h)
+        parts.update(feat=feat, mask=mask, slot=slot, h_last=h)
         return parts
 
     def sequence(self, agents, h0: Tensor, is_init: Tensor) -> tuple[Tensor, Tensor]:

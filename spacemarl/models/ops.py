@@ -1,4 +1,4 @@
-"""Small autograd helpers for the fast CPU paths of the models."""
+"""Small helpers for the fast CPU paths of the models: a thin-input linear, token compaction."""
 from __future__ import annotations
 
 import torch
@@ -33,3 +33,15 @@ class _ThinLinear(torch.autograd.Function):
 def thin_linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     """``torch.nn.functional.linear(x, weight, bias)`` with a faster weight gradient for thin ``x``."""
     return _ThinLinear.apply(x, weight, bias)
+
+
+def attended_first(mask: Tensor, rows: Tensor | None = None) -> Tensor:
+    """Indices [*, K'] of each row's attended keys (mask [*, K] True), in order, then masked ones as padding;
+    K' is the most keys a row attends, over the rows where ``rows`` [*] is True (every row: None). A row
+    outside ``rows`` that attends more than K' keys loses some: only use it for rows nobody computes.
+    The indices of a row are distinct (a prefix of a permutation), so scattering back by them is exact."""
+    count = mask.sum(-1)
+    if rows is not None:
+        count = count.masked_fill(~rows, 0)
+    k = int(count.max()) if count.numel() else 0
+    return torch.argsort((~mask).to(torch.uint8), dim=-1, stable=True)[..., :k]

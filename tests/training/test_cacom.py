@@ -101,8 +101,8 @@ def test_a_gated_off_link_changes_nothing_at_the_receiver():
     # the gate reads the sender's features against the receiver's request: prune exactly 1 -> 0 by hooking
     orig = net.gate.forward
 
-    def gate_prunes_1_to_0(feat, mask, request):
-        out = orig(feat, mask, request).clone()  # [R, 1, N_send, 2]: a row per live (world, receiver)
+    def gate_prunes_1_to_0(feat, mask, request, slot=None):
+        out = orig(feat, mask, request, slot).clone()  # [R, 1, N_send, 2]: a row per live (world, receiver)
         out.view(-1, N, N, 2)[:, 0, 1, :] = torch.tensor([-1.0, 1.0])  # every agent is live here
         return out
     net.gate.forward = gate_prunes_1_to_0
@@ -207,8 +207,8 @@ def test_gate_labels_prune_a_link_that_does_not_raise_the_receivers_value():
             for name, keep in (("on", True), ("off", False)):
                 orig = net.links
 
-                def forced(feat, mask, request, cand, keep=keep, orig=orig):
-                    link = orig(feat, mask, request, cand).clone()
+                def forced(feat, mask, request, cand, slot=None, keep=keep, orig=orig):
+                    link = orig(feat, mask, request, cand, slot).clone()
                     link[..., :, k] = cand[..., :, k] & keep
                     return link
                 net.links = forced

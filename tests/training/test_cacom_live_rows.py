@@ -3,7 +3,7 @@ live agents only, equal the computation over every agent (values and gradients).
 import pytest
 import torch
 
-from tests.training.test_cacom import A, H, N, agent_net, agents_batch
+from tests.training.test_cacom import A, E, H, N, agent_net, agents_batch
 
 
 def all_rows_step(net, feat, mask, h, init, live):
@@ -111,3 +111,74 @@ def test_prediction_loss_on_the_receivers_with_a_live_sender_equals_the_all_rece
     for a, b in zip(torch.autograd.grad(got, params, retain_graph=True, allow_unused=True),
                     torch.autograd.grad(want, params, allow_unused=True)):
         assert (a is None and b is None) or torch.allclose(a, b, atol=1e-6, rtol=1e-4)
+
+
+def test_only_the_tokens_an_agent_has_are_computed_and_match_computing_every_token(monkeypatch):
+    """Compact tokens (models/cacom_agent.py): random sensing over 4 worlds x 5 steps x 3 agents x 7 entities,
+    random liveness, a step where nobody senses an entity and non-live rows that sense everything (they
+    must not widen S'). S' is the segments plus the most entities a live agent has; Q, states, requests,
+    links, messages, the gate's logits, the gate labels' values and the prediction loss, and the
+    gradients of a loss on all of them, equal the same network keeping every token (float64)."""
+    from types import SimpleNamespace
+
+    from spacemarl.algorithms.cacom import CACOM, CACOMConfig
+    from spacemarl.models import cacom_agent
+    net = agent_net().double()
+    net.gate_open.fill_(False)
+    with torch.no_grad():  # a gate that prunes some links and keeps others
+        net.gate.out.bias.zero_()
+        net.gate.out.weight.mul_(10.0)
+    g = torch.Generator().manual_seed(11)
+    steps = []
+    for t in range(5):
+        s = agents_batch(b=4, seed=30 + t)
+        s["observation"], s["node_features"] = s["observation"].double(), s["node_features"].double()
+        s["edge_mask"] = torch.rand(4, N, E, generator=g) < 0.3
+        s["active"] = torch.rand(4, N, generator=g) < 0.6
+        steps.append(s)
+    steps[1]["edge_mask"][:] = False  # nobody senses an entity
+    steps[3]["active"][:, 0] = False
+    steps[3]["edge_mask"][:, 0] = True  # agent 0 senses every entity where it is not live
+    seq = {k: torch.stack([s[k] for s in steps], 1) for k in steps[0]}
+    is_init = torch.tensor([[True, False, False, True, False]] * 4)
+    live = seq["valid"] & seq["active"]
+    sender = torch.randint(0, N, (4, 5), generator=g)
+    algo = SimpleNamespace(a=CACOMConfig(), gate_labels=lambda *args: CACOM.gate_labels(algo, *args))
+    weights = {k: torch.randn(*shape, generator=g, dtype=torch.float64) for k, shape in
+               (("q", (4, 5, N, A)), ("h", (4, 5, N, H)), ("h_last", (4, N, H)), ("msg", (4, 5, N, N, 20)),
+                ("request", (4, 5, N, 10)),
+                ("gate", (4, 5, N, N, 2)), ("on", (4, 5, N, A)))}
+    h0 = torch.randn(4, N, H, generator=g, dtype=torch.float64, requires_grad=True)
+
+    def run():
+        parts = net.sequence_parts(seq, h0, is_init)
+        cand = parts["cand"]
+        on = torch.where(torch.nn.functional.one_hot(sender, N).bool().unsqueeze(-2), cand, parts["link"])
+        q_on, _ = net.receive(parts["feat"], parts["mask"], net.messages(parts["reply"], on), on, parts["h_in"],
+                              parts["slot"])
+        out = {"q": parts["q"] * live.unsqueeze(-1), "h": parts["h"], "h_last": parts["h_last"],
+               "request": parts["request"] * live.unsqueeze(-1), "link": parts["link"], "msg": parts["msg"],
+               "gate": net.gate(parts["feat"], parts["mask"], parts["request"], parts["slot"]) * cand.unsqueeze(-1),
+               "on": q_on * live.unsqueeze(-1), "labels": algo.gate_labels(net, parts, sender)[0],
+               "pred": CACOM.prediction_loss(net, parts)}
+        loss = sum((out[k] * w).sum() for k, w in weights.items()) + out["pred"]
+        params = [p for p in net.parameters() if p.requires_grad]
+        return parts, out, torch.autograd.grad(loss, [h0, *params], allow_unused=True)
+
+    parts, got, got_grads = run()
+    sensed = (seq["edge_mask"] & torch.cat([live, torch.ones(4, 5, E - N, dtype=torch.bool)], -1).unsqueeze(-2))
+    assert parts["feat"].shape[-2] == net.n_segment_tokens + int(sensed.sum(-1)[live].max())
+    assert parts["feat"].shape[-2] < net.n_tokens
+    monkeypatch.setattr(cacom_agent, "attended_first", lambda mask, rows=None: torch.arange(mask.shape[-1]).expand(
+        mask.shape))  # every entity a token, in place
+    full, want, want_grads = run()
+    assert full["feat"].shape[-2] == net.n_tokens
+    assert got["link"].any() and (got["link"] != parts["cand"]).any()  # the gate kept some links, pruned others
+    for k in want:
+        assert torch.allclose(got[k].double(), want[k].double(), atol=1e-12), k
+    names = ["h0"] + [n for n, p in net.named_parameters() if p.requires_grad]
+    for name, a, b in zip(names, got_grads, want_grads):
+        if b is None:
+            assert a is None or not a.any(), name
+            continue
+        assert a is not None and torch.allclose(a, b, atol=1e-10), name
