@@ -69,7 +69,8 @@ def main() -> None:
         raise SystemExit(f"only {len(times)} gradient step ran in the iteration; nothing to compare")
     rest = times[1:]
     print(f"{args.table} {args.method} {' '.join(args.overrides)}, {args.threads} thread(s): step times (s) "
-          + " ".join(f"{t:.2f}" for t in times) + f" | first {times[0]:.2f}, mean of the rest {sum(rest) / len(rest):.2f}")
+          + " ".join(f"{t:.2f}" for t in times)
+          + f" | first {times[0]:.2f}, mean of the rest {sum(rest) / len(rest):.2f}")
 
 
 if __name__ == "__main__":

@@ -18,8 +18,9 @@ not live (``valid & active``: acting this step, not finished) sends no message a
 entity token of another agent, keeps its GRU state, and contributes Q = 0 to the mixer (as in QMIX).
 So only live agents' rows are computed (their features, communication steps and prediction loss; about
 45 % of the rows in the async env), and the outputs are 0 elsewhere.
-Only the tokens an agent has are computed (the compact tokens of :mod:`spacemarl.models.cacom_agent`:
-segments plus the few entities it senses, scattered back where a layer reads tokens by position).
+Tokens are compact (:mod:`spacemarl.models.cacom_agent`): a row holds its segments and the entities it
+senses, padded to the most a live agent senses (per step, after the last column one has), and they are
+scattered back where a layer reads tokens by position.
 Before ``start_train_gate`` frames every candidate link is kept (the learner's ``all_through``).
 
 Losses (``cacom_learner.py``): the QMIX TD loss (double Q, hard target copies every 200 episodes) plus

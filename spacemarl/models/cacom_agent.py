@@ -4,15 +4,19 @@ broadcast request, attention-personalised replies), the learned gate that prunes
 step-size quantisation of messages, and the GRU agent. The learner and its losses are
 :mod:`spacemarl.algorithms.cacom`, whose docstring writes the whole computation out.
 
-Compact tokens: an agent senses few of the entities (0.16 of 20 on average at N = 10), and a masked
-token is no key anywhere and 0 wherever tokens are flattened. So :meth:`CACOMAgent.features` keeps, per
+Compact tokens: an agent senses few of the entities (0.16 entities of 20 on average, 5 at most, in a
+training batch of the async env at N = 10), and a masked token is no key anywhere and 0 wherever tokens
+are flattened. So :meth:`CACOMAgent.features` keeps, per
 agent, its segment tokens and then only the entities it senses (``attended_first``: S' = segments + the
 most entities a live agent senses; each communication step drops the columns after the last one its
 live agents have).
 ``slot`` [*, S'] says which of the S token positions each compact token is; the three layers that read
 tokens by position (the request's and the GRU input's flattened tokens, the gate's per-token scores) get
 them scattered back (:meth:`CACOMAgent.full_tokens`; masked positions 0, as before). Every value and
-gradient is the one of computing all S tokens. Tensors without ``slot`` (None) are in the full layout.
+gradient that the learner reads is the one of computing all S tokens. Rows of agents that are not live
+may lack entities, so their raw outputs (a gate logit toward or from such an agent, its received Q)
+differ, and every consumer masks them (by the candidate links or liveness). Tensors without ``slot``
+(None) are in the full layout.
 """
 from __future__ import annotations
 
@@ -307,7 +311,7 @@ class CACOMAgent(nn.Module):
         slot_w = slot.reshape(w, n, -1)
         slot_me, slot_send = slot_w.flatten(0, 1)[rows].unsqueeze(1), slot_w[world]
         h_me = h.reshape(w * n, hidden)[rows].unsqueeze(1)  # [R, 1, hidden]: one receiver per row
-        feat_send, mask_send = feat_w[world], mask_w[world]  # [R, N_send, S, enc], [R, N_send, S]
+        feat_send, mask_send = feat_w[world], mask_w[world]  # [R, N_send, width, enc], [R, N_send, width]
         request = self.make_request(feat_me, h_me, w * n * self.request.out_features, slot_me)  # [R, 1, request_dim]
         reply = self.respond(feat_send, mask_send, request)  # [R, 1, N_send, response_dim]
         cand = self.candidates(live_w, torch.Size([w]))[world, me].unsqueeze(1)  # [R, 1, N_send]
@@ -330,10 +334,11 @@ class CACOMAgent(nn.Module):
 
     def sequence_parts(self, agents, h0: Tensor, is_init: Tensor) -> dict[str, Tensor]:
         """agents [*, T, N] -> every per-step quantity stacked on dim -3 of the agent dim (``q`` [*, T, N, A],
-        ``link`` [*, T, N, N], ...), plus ``feat``, ``mask``, ``slot`` (compact tokens) and ``h_last``. Features are computed for all
-        steps at once; the recurrence (requests read h) loops over T. Rows of agents that are not live
-        hold 0 (``feat``, ``request``, ``reply``, ``q``), not that agent's values: a consumer masks them
-        by ``cand`` or liveness, as every one here does."""
+        ``link`` [*, T, N, N], ...), plus ``feat``, ``mask``, ``slot`` (compact tokens, [*, T, N, S', ...]) and
+        ``h_last``. Features are computed for all steps at once; the recurrence (requests read h) loops over
+        T. Rows of agents that are not live hold 0 (``feat``, ``request``, ``reply``, ``q``), not that agent's
+        values, and their ``mask`` / ``slot`` may lack entities: a consumer masks them by ``cand`` or
+        liveness, as every one here does."""
         feat, mask, slot = self.features(agents)  # [*, T, N, S', enc]
         t_dim = feat.dim() - 4
         init = AgentNet._agent_mask(is_init, feat.shape[:-2])
