@@ -113,7 +113,9 @@ def _problem_seed(problem: str) -> str | None:
 
 def merge_seeds(result, row: dict) -> bool:
     """Add to a CellResult that the new sweep ran the published seeds it did not run (their values and
-    failures); returns whether any was added. Nothing is added where the row records no seed ids."""
+    failures); returns whether any was added. Nothing is added where the row records no seed ids. Seeds
+    whose published value was undefined are not carried (``seed_ids`` names the seeds with a value only).
+    """
     ids = published_seed_ids(row)
     if ids is None:
         return False
