@@ -62,9 +62,10 @@ def time_cell(cfg, iterations: int) -> dict:
             "cell_min": cfg.budget.total_frames / rate / 60}
 
 
-def time_cell_by_updates(cfg, updates: int) -> dict:
-    """An off-policy cell: warm-up iteration (random episodes), then one collection and ``updates`` timed
-    gradient steps; the iteration's step count is the learner's own schedule (module docstring)."""
+def timed_update(cfg, updates: int) -> tuple[Experiment, float, list[float]]:
+    """Warm-up iteration (random episodes), one collection, then the iteration's update with its first
+    ``updates`` gradient steps timed; every later step returns the last result and is timed 0.0.
+    -> (the experiment, collection seconds, one time per gradient step the schedule ran)."""
     exp = Experiment(cfg)
     exp._iterate(exp.env.metric_names)
     algo = exp.algorithm
@@ -83,6 +84,13 @@ def time_cell_by_updates(cfg, updates: int) -> dict:
         return last
     algo.train_step = train_step
     algo.update(data)
+    return exp, collect_s, timed
+
+
+def time_cell_by_updates(cfg, updates: int) -> dict:
+    """An off-policy cell: warm-up iteration (random episodes), then one collection and ``updates`` timed
+    gradient steps; the iteration's step count is the learner's own schedule (module docstring)."""
+    exp, collect_s, timed = timed_update(cfg, updates)
     n_steps, real = len(timed), [t for t in timed if t > 0.0]
     if not real:
         raise RuntimeError(f"algorithm={cfg.algorithm.name}: no gradient step ran in the iteration after the "

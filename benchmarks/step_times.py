@@ -16,36 +16,19 @@ import argparse
 import os
 import sys
 import tempfile
-import time
 
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from cell_throughput import cell_config  # noqa: E402
+from cell_throughput import cell_config, timed_update  # noqa: E402
 
 from spacemarl.algorithms import algorithm_entry  # noqa: E402
-from spacemarl.training.experiment import Experiment  # noqa: E402
 from spacemarl.training.offpolicy import OffPolicyAlgorithm  # noqa: E402
-from spacemarl.training.rollout import collect  # noqa: E402
 
 
 def step_times(cfg, steps: int) -> list[float]:
-    exp = Experiment(cfg)
-    exp._iterate(exp.env.metric_names)  # warm-up: random episodes, no update
-    algo = exp.algorithm
-    data = collect(exp.env, algo.collection_policy(), exp.episodes_per_iter, algo.stored_keys)
-    real, times, last = algo.train_step, [], {}
-
-    def train_step(batch):
-        if len(times) >= steps:
-            return last
-        t = time.perf_counter()
-        last.update(real(batch))
-        times.append(time.perf_counter() - t)
-        return last
-    algo.train_step = train_step
-    algo.update(data)
-    return times
+    """The times of the first ``steps`` gradient steps of one iteration's update (``timed_update``)."""
+    return [t for t in timed_update(cfg, steps)[2] if t > 0.0]
 
 
 def main() -> None:
