@@ -4,6 +4,7 @@ says how it was produced (command, commit, machine, wall time). A renamed table,
 fails here, not silently on the results page."""
 import csv
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -83,3 +84,99 @@ def test_a_published_single_run_report_prints_the_thesis_values(folder):
         assert column in rows[0], f"{folder}: no column {column!r}; columns: {list(rows[0])}"
         assert [r[column] for r in rows[:len(want)]] == want, f"{folder}: {column}"
     check_provenance(folder)
+
+
+# ---------------------------------------------------------------- the pages quote the reports
+NUMBER = r"[+-]?\d+(?:\.\d+)?"
+MEAN_SD = re.compile(rf"({NUMBER})\s*%?\s*±\s*({NUMBER})")
+ONE = re.compile(rf"\s*({NUMBER})\s*%?\s*$")  # a cell's own number, before its "(thesis)"
+THESIS = re.compile(rf"\s*({NUMBER})\s*%?\s*\)")
+TABLE_BLOCK = re.compile(r"((?:^\|.*\n)+)", re.M)
+
+
+def agrees(printed: str, value: float | None) -> bool:
+    """``printed`` is ``value`` rounded to the digits it shows."""
+    if value is None:
+        return False
+    digits = len(printed.split(".")[1]) if "." in printed else 0
+    return abs(float(printed) - value) <= 0.5 * 10 ** -digits + 1e-9 * max(1.0, abs(value))
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def quoted_values(page: Path) -> list[tuple[str, str, list[str], str]]:
+    """(kind, printed, report folders, where) for every number a markdown table of ``page`` quotes from a
+    report: each ``mean ± sd``, and in a column headed "... (thesis)" each cell's own number ("mean")
+    and its parenthesised thesis value ("thesis"). A table's reports are the ``docs/results/<table>/``
+    folders its section (the text since the last heading) names before it."""
+    text = page.read_text()
+    found = []
+    parts = TABLE_BLOCK.split(text)
+    for i in range(1, len(parts), 2):
+        section = "".join(parts[:i]).split("\n#")[-1]
+        folders = sorted(set(re.findall(r"docs/results/(\w+)/", section)))
+        if not folders:
+            continue
+        header = None
+        for line in parts[i].splitlines():
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if set("".join(cells)) <= set("-: "):
+                continue
+            if header is None or len(cells) != len(header):
+                header = cells
+                continue
+            for head, cell in zip(header, cells):
+                where = f"{page.name}: {line.strip()[:80]!r}, column {head!r}"
+                ours, _, thesis = re.sub(r"[*`†]", "", cell).partition("(")
+                pair = MEAN_SD.search(ours)
+                if pair:
+                    found.append(("mean ± sd", f"{pair[1]} ± {pair[2]}", folders, where))
+                elif "(thesis)" in head and ONE.match(ours):
+                    found.append(("mean", ONE.match(ours)[1], folders, where))
+                if "(thesis)" in head and THESIS.match(thesis):
+                    found.append(("thesis", THESIS.match(thesis)[1], folders, where))
+    return found
+
+
+def _report_values(folder: str) -> list[tuple[float | None, float | None, float | None]]:
+    with open(RESULTS / folder / "report.csv", newline="") as f:
+        return [(_number(r["ours_mean"]), _number(r["ours_std"]), _number(r["thesis_value"])) for r in csv.DictReader(f)]
+
+
+def mismatches(page: Path) -> list[str]:
+    """Every number ``quoted_values`` finds that no cell of the section's reports rounds to."""
+    bad = []
+    for kind, printed, folders, where in quoted_values(page):
+        cells = [c for folder in folders for c in _report_values(folder)]
+        if kind == "mean ± sd":
+            mean, sd = printed.split(" ± ")
+            ok = any(agrees(mean, m) and agrees(sd, s) for m, s, _ in cells)
+        else:
+            ok = any(agrees(printed, m if kind == "mean" else t) for m, _, t in cells)
+        if not ok:
+            bad.append(f"{where}: {kind} {printed} is in no cell of {', '.join(folders)}")
+    return bad
+
+
+@pytest.mark.parametrize("page", [RESULTS / "README.md", ROOT / "README.md"], ids=["results page", "README"])
+def test_the_pages_quote_the_published_reports(page):
+    """A number the results page or the README prints in a table of a published report's section is
+    that report's (to the digits printed): a rerun or a typo cannot leave a stale number behind."""
+    quoted = quoted_values(page)
+    assert len(quoted) > 100, f"{page}: only {len(quoted)} quoted numbers found; has the page's format changed?"
+    assert not mismatches(page), "\n".join(mismatches(page))
+
+
+def test_a_number_a_page_quotes_wrong_is_found(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text("### Table 3.2 (`docs/results/table3_2/`)\n\n| n | S % (thesis) |\n|---|---|\n"
+                    "| 3 | 100 ± 0 (98) |\n| 5 | 100 ± 1 (98) |\n| 5 | 99 (98) |\n| 5 | 100 (97.5) |\n")
+    assert [k for k, *_ in quoted_values(page)] == ["mean ± sd", "thesis", "mean ± sd", "thesis", "mean",
+                                                    "thesis", "mean", "thesis"]
+    bad = mismatches(page)
+    assert len(bad) == 3 and "100 ± 1" in bad[0] and "mean 99" in bad[1] and "thesis 97.5" in bad[2], bad
