@@ -111,8 +111,9 @@ def _number(text: str) -> float | None:
 
 def quoted_values(page: Path) -> list[tuple[str, str, list[str], str]]:
     """(kind, printed, report folders, where) for every number a markdown table of ``page`` quotes from a
-    report: each ``mean ± sd``, and in a column headed "... (thesis)" each cell's own number ("mean")
-    and its parenthesised thesis value ("thesis"). A table's reports are the ``docs/results/<table>/``
+    report: each ``mean ± sd``, in a column headed "... (thesis)" each cell's own number ("mean")
+    and its parenthesised thesis value ("thesis"), and in any other column whose header says "thesis"
+    every number of a cell of numbers only ("thesis"). A table's reports are the ``docs/results/<table>/``
     folders its section (the text since the last heading) names before it."""
     text = page.read_text()
     found = []
@@ -140,6 +141,8 @@ def quoted_values(page: Path) -> list[tuple[str, str, list[str], str]]:
                     found.append(("mean", ONE.match(ours)[1], folders, where))
                 if "(thesis)" in head and THESIS.match(thesis):
                     found.append(("thesis", THESIS.match(thesis)[1], folders, where))
+                elif "thesis" in head and "(thesis)" not in head and re.fullmatch(r"[\d.+\-%/ ]+", cell):
+                    found += [("thesis", x, folders, where) for x in re.findall(NUMBER, cell)]  # "0.21 / 0.84 / 56"
     return found
 
 
@@ -180,3 +183,7 @@ def test_a_number_a_page_quotes_wrong_is_found(tmp_path):
                                                     "thesis", "mean", "thesis"]
     bad = mismatches(page)
     assert len(bad) == 3 and "100 ± 1" in bad[0] and "mean 99" in bad[1] and "thesis 97.5" in bad[2], bad
+    page.write_text("### Table 3.2 (`docs/results/table3_2/`)\n\n| | ours | thesis S % / T |\n|---|---|---|\n"
+                    "| n = 3 | 100 ± 0 | 98 / 0.44 |\n| n = 5 | 100 ± 0 | 98 / 0.45 |\n| | | no numbers for 3.3 |\n")
+    assert [p for k, p, *_ in quoted_values(page) if k == "thesis"] == ["98", "0.44", "98", "0.45"]
+    assert [b.split(": ")[-1] for b in mismatches(page)] == ["thesis 0.45 is in no cell of table3_2"]
