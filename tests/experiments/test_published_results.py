@@ -3,6 +3,7 @@ and a config that still exist, names the thesis's value for each cell where the 
 says how it was produced (command, commit, machine, wall time). A renamed table, row, column or metric
 fails here, not silently on the results page."""
 import csv
+import functools
 import json
 import re
 from pathlib import Path
@@ -137,18 +138,20 @@ def quoted_values(page: Path) -> list[tuple[str, str, list[str], str]]:
                 pair = MEAN_SD.search(ours)
                 if pair:
                     found.append(("mean ± sd", f"{pair[1]} ± {pair[2]}", folders, where))
-                elif "(thesis)" in head and ONE.match(ours):
-                    found.append(("mean", ONE.match(ours)[1], folders, where))
-                if "(thesis)" in head and THESIS.match(thesis):
-                    found.append(("thesis", THESIS.match(thesis)[1], folders, where))
+                elif "(thesis)" in head and (own := ONE.match(ours)):
+                    found.append(("mean", own[1], folders, where))
+                if "(thesis)" in head and (quoted := THESIS.match(thesis)):
+                    found.append(("thesis", quoted[1], folders, where))
                 elif "thesis" in head and "(thesis)" not in head and re.fullmatch(r"[\d.+\-%/ ]+", cell):
                     found += [("thesis", x, folders, where) for x in re.findall(NUMBER, cell)]  # "0.21 / 0.84 / 56"
     return found
 
 
-def _report_values(folder: str) -> list[tuple[float | None, float | None, float | None]]:
+@functools.cache
+def _report_values(folder: str) -> tuple[tuple[float | None, float | None, float | None], ...]:
+    """(mean, sd, thesis value) of every cell of a published report (read once per folder)."""
     with open(RESULTS / folder / "report.csv", newline="") as f:
-        return [(_number(r["ours_mean"]), _number(r["ours_std"]), _number(r["thesis_value"])) for r in csv.DictReader(f)]
+        return tuple((_number(r["ours_mean"]), _number(r["ours_std"]), _number(r["thesis_value"])) for r in csv.DictReader(f))
 
 
 def mismatches(page: Path) -> list[str]:
@@ -172,7 +175,8 @@ def test_the_pages_quote_the_published_reports(page):
     that report's (to the digits printed): a rerun or a typo cannot leave a stale number behind."""
     quoted = quoted_values(page)
     assert len(quoted) > 100, f"{page}: only {len(quoted)} quoted numbers found; has the page's format changed?"
-    assert not mismatches(page), "\n".join(mismatches(page))
+    bad = mismatches(page)
+    assert not bad, "\n".join(bad)
 
 
 def test_a_number_a_page_quotes_wrong_is_found(tmp_path):
