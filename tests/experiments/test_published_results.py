@@ -125,7 +125,8 @@ def quoted_values(page: Path) -> list[tuple[str, str, list[str], str]]:
         if not folders:
             continue
         header = None
-        for line in parts[i].splitlines():
+        first = "".join(parts[:i]).count("\n") + 1
+        for number, line in enumerate(parts[i].splitlines(), first):
             cells = [c.strip() for c in line.strip().strip("|").split("|")]
             if set("".join(cells)) <= set("-: "):
                 continue
@@ -133,7 +134,7 @@ def quoted_values(page: Path) -> list[tuple[str, str, list[str], str]]:
                 header = cells
                 continue
             for head, cell in zip(header, cells):
-                where = f"{page.name}: {line.strip()[:80]!r}, column {head!r}"
+                where = f"{page.name}:{number}: {line.strip()[:80]!r}, column {head!r}"
                 ours, _, thesis = re.sub(r"[*`†]", "", cell).partition("(")
                 pair = MEAN_SD.search(ours)
                 if pair:
@@ -148,24 +149,47 @@ def quoted_values(page: Path) -> list[tuple[str, str, list[str], str]]:
 
 
 @functools.cache
-def _report_values(folder: str) -> tuple[tuple[float | None, float | None, float | None], ...]:
-    """(mean, sd, thesis value) of every cell of a published report (read once per folder)."""
+def _report_cells(folder: str) -> tuple[tuple[str, str, float | None, float | None, float | None], ...]:
+    """(row, column, mean, sd, thesis value) of every cell of a published report (read once per folder)."""
     with open(RESULTS / folder / "report.csv", newline="") as f:
-        return tuple((_number(r["ours_mean"]), _number(r["ours_std"]), _number(r["thesis_value"])) for r in csv.DictReader(f))
+        return tuple((r["row"], r["column"], _number(r["ours_mean"]), _number(r["ours_std"]),
+                      _number(r["thesis_value"])) for r in csv.DictReader(f))
+
+
+def _matches(kind: str, printed: str, mean: float | None, sd: float | None, thesis: float | None) -> bool:
+    if kind == "mean ± sd":
+        m, s = printed.split(" ± ")
+        return agrees(m, mean) and agrees(s, sd)
+    return agrees(printed, mean if kind == "mean" else thesis)
 
 
 def mismatches(page: Path) -> list[str]:
-    """Every number ``quoted_values`` finds that no cell of the section's reports rounds to."""
+    """Every number ``quoted_values`` finds that no cell of the section's reports rounds to, and every
+    table line whose numbers, each found somewhere, come from no single report row (nor, for a table
+    laid out with metrics as rows, from no single report column)."""
     bad = []
+    lines: dict[str, list[tuple[str, str, list[str]]] | None] = {}
     for kind, printed, folders, where in quoted_values(page):
-        cells = [c for folder in folders for c in _report_values(folder)]
-        if kind == "mean ± sd":
-            mean, sd = printed.split(" ± ")
-            ok = any(agrees(mean, m) and agrees(sd, s) for m, s, _ in cells)
-        else:
-            ok = any(agrees(printed, m if kind == "mean" else t) for m, _, t in cells)
-        if not ok:
+        cells = [c for folder in folders for c in _report_cells(folder)]
+        line = where.rsplit(", column ", 1)[0]
+        if not any(_matches(kind, printed, *c[2:]) for c in cells):
             bad.append(f"{where}: {kind} {printed} is in no cell of {', '.join(folders)}")
+            lines[line] = None  # reported already
+        elif line not in lines or lines[line] is not None:
+            lines.setdefault(line, []).append((kind, printed, folders))
+    for line, quoted in lines.items():
+        if quoted is None:
+            continue
+        folders = quoted[0][2]
+        groups: dict[tuple[str, int, str], list] = {}
+        for folder in folders:
+            for cell in _report_cells(folder):
+                for axis in (0, 1):  # the cells of one report row, or of one report column
+                    groups.setdefault((folder, axis, cell[axis]), []).append(cell)
+        if not any(all(any(_matches(k, p, *c[2:]) for c in group) for k, p, _ in quoted)
+                   for group in groups.values()):
+            bad.append(f"{line}: its numbers {[p for _, p, _ in quoted]} are in no single row or column "
+                       f"of {', '.join(folders)}")
     return bad
 
 
@@ -191,3 +215,10 @@ def test_a_number_a_page_quotes_wrong_is_found(tmp_path):
                     "| n = 3 | 100 ± 0 | 98 / 0.44 |\n| n = 5 | 100 ± 0 | 98 / 0.45 |\n| | | no numbers for 3.3 |\n")
     assert [p for k, p, *_ in quoted_values(page) if k == "thesis"] == ["98", "0.44", "98", "0.45"]
     assert [b.split(": ")[-1] for b in mismatches(page)] == ["thesis 0.45 is in no cell of table3_2"]
+    # each number is in some cell, but not in one row: CACOM's #col at N = 10 (0.23) misprinted as
+    # DGN's at N = 5 (0.24)
+    page.write_text("### Table 4.2 (`docs/results/table4_2/`)\n\n| N | method | S % (thesis) | T (thesis) | "
+                    "#col (thesis) |\n|---|---|---|---|---|\n| 10 | CACOM | 0 (0) | 0.99 (0.98) | 0.23 (1.46) |\n"
+                    "| 10 | CACOM | 0 (0) | 0.99 (0.98) | 0.24 (1.46) |\n")
+    bad = mismatches(page)
+    assert len(bad) == 1 and "0.24 (1.46)" in bad[0] and "no single row or column" in bad[0], bad
