@@ -196,7 +196,9 @@ def mismatches(page: Path) -> list[str]:
 @pytest.mark.parametrize("page", [RESULTS / "README.md", ROOT / "README.md"], ids=["results page", "README"])
 def test_the_pages_quote_the_published_reports(page):
     """A number the results page or the README prints in a table of a published report's section is
-    that report's (to the digits printed): a rerun or a typo cannot leave a stale number behind."""
+    that report's (to the digits printed), and a table line's numbers are one report row's (or, where a
+    table lists metrics as rows, one report column's): a rerun or a typo cannot leave a stale number behind,
+    nor a number copied from the neighbouring row."""
     quoted = quoted_values(page)
     assert len(quoted) > 100, f"{page}: only {len(quoted)} quoted numbers found; has the page's format changed?"
     bad = mismatches(page)
