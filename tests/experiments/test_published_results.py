@@ -163,32 +163,34 @@ def _matches(kind: str, printed: str, mean: float | None, sd: float | None, thes
     return agrees(printed, mean if kind == "mean" else thesis)
 
 
+@functools.cache
+def _report_groups(folder: str) -> tuple[tuple, ...]:
+    """The cells of each row and of each column of a published report."""
+    groups: dict[tuple[int, str], list] = {}
+    for cell in _report_cells(folder):
+        for axis in (0, 1):
+            groups.setdefault((axis, cell[axis]), []).append(cell)
+    return tuple(tuple(g) for g in groups.values())
+
+
 def mismatches(page: Path) -> list[str]:
     """Every number ``quoted_values`` finds that no cell of the section's reports rounds to, and every
     table line whose numbers, each found somewhere, come from no single report row (nor, for a table
     laid out with metrics as rows, from no single report column)."""
+    lines: dict[str, list[tuple[str, str, list[str], str]]] = {}
+    for quoted in quoted_values(page):
+        lines.setdefault(quoted[3].rsplit(", column ", 1)[0], []).append(quoted)
     bad = []
-    lines: dict[str, list[tuple[str, str, list[str]]] | None] = {}
-    for kind, printed, folders, where in quoted_values(page):
-        cells = [c for folder in folders for c in _report_cells(folder)]
-        line = where.rsplit(", column ", 1)[0]
-        if not any(_matches(kind, printed, *c[2:]) for c in cells):
-            bad.append(f"{where}: {kind} {printed} is in no cell of {', '.join(folders)}")
-            lines[line] = None  # reported already
-        elif line not in lines or lines[line] is not None:
-            lines.setdefault(line, []).append((kind, printed, folders))
     for line, quoted in lines.items():
-        if quoted is None:
-            continue
         folders = quoted[0][2]
-        groups: dict[tuple[str, int, str], list] = {}
-        for folder in folders:
-            for cell in _report_cells(folder):
-                for axis in (0, 1):  # the cells of one report row, or of one report column
-                    groups.setdefault((folder, axis, cell[axis]), []).append(cell)
-        if not any(all(any(_matches(k, p, *c[2:]) for c in group) for k, p, _ in quoted)
-                   for group in groups.values()):
-            bad.append(f"{line}: its numbers {[p for _, p, _ in quoted]} are in no single row or column "
+        cells = [c for folder in folders for c in _report_cells(folder)]
+        missing = [f"{where}: {kind} {printed} is in no cell of {', '.join(folders)}"
+                   for kind, printed, _, where in quoted if not any(_matches(kind, printed, *c[2:]) for c in cells)]
+        groups = [g for folder in folders for g in _report_groups(folder)]
+        if missing:
+            bad += missing
+        elif not any(all(any(_matches(k, p, *c[2:]) for c in g) for k, p, *_ in quoted) for g in groups):
+            bad.append(f"{line}: its numbers {[p for _, p, *_ in quoted]} are in no single row or column "
                        f"of {', '.join(folders)}")
     return bad
 
