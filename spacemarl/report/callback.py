@@ -25,9 +25,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from spacemarl.report.collect import ERROR_FILE, MANIFEST, STATUS_FILE, cell_key, read_manifest
 from spacemarl.report.provenance import SITTINGS, sitting
-from spacemarl.utils.io import atomic_write_json, atomic_write_text
+from spacemarl.utils.io import atomic_write_json, atomic_write_text, file_lock
 
 log = logging.getLogger(__name__)
+MANIFEST_LOCK = f".{MANIFEST}.lock"  # in the sweep directory: held while the manifest is updated
 
 
 def sweep_jobs(config: DictConfig) -> list[list[str]]:
@@ -38,6 +39,19 @@ def sweep_jobs(config: DictConfig) -> list[list[str]]:
     args = [f"{k}={v}" for k, v in params.items()] + list(config.hydra.overrides.task)
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     return [list(job) for batch in batches for job in batch]
+
+
+def add_to_manifest(sweep_dir: Path, experiment: str, jobs: list[list[str]], this_sitting: dict) -> None:
+    """Add the jobs not yet listed and this sitting to the sweep's manifest. Under a lock: multiruns
+    started into one directory at once (one per core, as the results page's sittings were) would
+    otherwise each write back what it read, and all but one sitting would be lost."""
+    with file_lock(sweep_dir / MANIFEST_LOCK):
+        man = read_manifest(sweep_dir)
+        known = [list(j) for j in man.get("jobs", [])]
+        keyset = {cell_key(j) for j in known}
+        known += [j for j in jobs if cell_key(j) not in keyset]
+        sittings = list(man.get(SITTINGS, [])) + [this_sitting]
+        atomic_write_json(sweep_dir / MANIFEST, {"experiment": experiment, "jobs": known, SITTINGS: sittings})
 
 
 class ReportCallback(Callback):
@@ -52,13 +66,7 @@ class ReportCallback(Callback):
         except Exception as e:  # noqa: BLE001 - a sweeper this code does not know: report found cells only
             log.warning("could not list the sweep's jobs (%s); the report will show the cells it finds", e)
             return
-        man = read_manifest(sweep_dir)
-        known = [list(j) for j in man.get("jobs", [])]
-        keyset = {cell_key(j) for j in known}
-        known += [j for j in jobs if cell_key(j) not in keyset]
-        sittings = list(man.get(SITTINGS, [])) + [sitting()]
-        atomic_write_json(sweep_dir / MANIFEST, {"experiment": str(config.get("experiment", "")), "jobs": known,
-                                                 SITTINGS: sittings})
+        add_to_manifest(sweep_dir, str(config.get("experiment", "")), jobs, sitting())
 
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
         out = Path(str(config.hydra.runtime.output_dir))

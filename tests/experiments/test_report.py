@@ -1,16 +1,21 @@
 """Report unit tests on hand-built sweep directories: failed and missing cells are shown as failed,
 a cell still running (or interrupted) as incomplete, a rerun cell appears, thesis values cover every printed cell, eqs 3.11-3.12."""
 import csv
+import multiprocessing
 import os
 import json
 import math
+import time
 
 import pytest
 import yaml
 
 from spacemarl.report import TABLES, parse_printed, thesis_values, write_report
 from spacemarl.report.__main__ import main as report_main
+from spacemarl.report.callback import MANIFEST_LOCK, add_to_manifest
+from spacemarl.report.collect import read_manifest
 from spacemarl.report.tables import improvement_per_scenario
+from spacemarl.utils.io import file_lock
 
 
 def make_job(sweep, overrides, summary=None, error=None, experiment="table3_3"):
@@ -246,3 +251,29 @@ def test_a_cell_still_running_is_incomplete_not_failed(tmp_path):
     md = out["markdown"]
     assert "| incomplete · " in md and "1/2 seeds, 1 incomplete" in md
     assert out["failed_cells"] == sum(1 for v in r.values() if v["status"] in ("incomplete", "partial", "failed"))
+
+
+def _add_cell_b(sweep: str, ready) -> None:  # a second multirun's start, in another process
+    ready.set()
+    add_to_manifest(sweep, "table3_3", [["method=b", "seed=0"]], {"started": "b"})
+
+
+def test_multiruns_starting_at_once_both_land_in_the_manifest(tmp_path):
+    """A multirun's manifest update waits while another process holds the sweep's manifest lock (without it,
+    two multiruns started into one sweep directory in the same second each wrote back what it had read, and
+    one sitting was lost), and later updates add to what it wrote."""
+    ctx = multiprocessing.get_context("spawn")
+    ready = ctx.Event()
+    with file_lock(tmp_path / MANIFEST_LOCK):
+        child = ctx.Process(target=_add_cell_b, args=(tmp_path, ready))
+        child.start()
+        assert ready.wait(120), "the child process did not start"
+        time.sleep(0.5)
+        assert child.is_alive() and not (tmp_path / "sweep_manifest.json").exists(), \
+            "the update did not wait for the lock"
+    child.join(60)
+    assert child.exitcode == 0
+    add_to_manifest(tmp_path, "table3_3", [["method=a", "seed=0"]], {"started": "a"})
+    man = read_manifest(tmp_path)
+    assert [s["started"] for s in man["sittings"]] == ["b", "a"]
+    assert man["jobs"] == [["method=b", "seed=0"], ["method=a", "seed=0"]]
