@@ -152,7 +152,7 @@ def validate(cfg: RunConfig) -> RunConfig:
     check_range("budget.checkpoint_minutes", cfg.budget.checkpoint_minutes, 0.0)
     cls.validate(cfg)
     from spacemarl.training.collector import validate_collector
-    validate_collector(cfg, cls.trains)
+    validate_collector(cfg, cls.trains, cls.remote_collection)
     check_range("seeds", cfg.seeds, 0)
     if cfg.methods:
         if cfg.experiment != "fig3_3":

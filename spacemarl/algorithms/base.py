@@ -24,9 +24,15 @@ class AlgorithmConfig:
 
 
 class Algorithm:
-    """Subclasses implement the methods below; ``trains = False`` for learners without updates."""
+    """Subclasses implement the methods below; ``trains = False`` for learners without updates.
+
+    ``remote_collection``: whether ``collector.backend=process|ray`` can collect for it. Those workers
+    act with the policy of the first :meth:`collection_policy` call, kept in sync by copying the
+    parameters of its ``actors``; a learner whose exploring policy changes otherwise (a schedule, a
+    warm-up policy) sets it to False, and such a backend is then an error."""
 
     trains: bool = True
+    remote_collection: bool = True
 
     def __init__(self, cfg: Any, env: Any, device: torch.device):
         """``cfg``: the whole RunConfig (``cfg.algorithm`` is this algorithm's config); ``env`` the training env."""

@@ -4,7 +4,9 @@
   directory (a union over the sweep and later reruns into it), so that cells that never started
   are reported as missing rather than dropped; and this sitting's command, commit and machine
   (:mod:`spacemarl.report.provenance`), which the report prints as its header.
-* ``on_job_start`` / ``on_job_end`` (in the worker): ``status.json`` in the job directory; when the
+* ``on_job_start`` / ``on_job_end`` (in the worker): ``status.json`` in the job directory (at the start,
+  an earlier sitting's ``summary.json`` moves to ``summary.previous.json``, so that a rerun that dies
+  is reported incomplete, not with the old numbers); when the
   job raised, its traceback in ``error.txt``. With ``keep_going`` (default) the failure is then
   recorded as the job's result instead of being re-raised, so that the other cells and the report
   still run; the multirun exits with status 1 at the end when any cell failed.
@@ -13,6 +15,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 import traceback
@@ -28,6 +31,7 @@ from spacemarl.report.provenance import SITTINGS, sitting
 from spacemarl.utils.io import atomic_write_json, atomic_write_text, file_lock
 
 log = logging.getLogger(__name__)
+SUMMARY_FILE, PREVIOUS_SUMMARY_FILE = "summary.json", "summary.previous.json"
 MANIFEST_LOCK = f".{MANIFEST}.lock"  # in the sweep directory: held while the manifest is updated
 
 
@@ -71,6 +75,8 @@ class ReportCallback(Callback):
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
         out = Path(str(config.hydra.runtime.output_dir))
         (out / ERROR_FILE).unlink(missing_ok=True)
+        if (out / SUMMARY_FILE).exists():  # an earlier sitting's result: a rerun that dies must not report it
+            os.replace(out / SUMMARY_FILE, out / PREVIOUS_SUMMARY_FILE)
         atomic_write_json(out / STATUS_FILE, {"status": "running", "start": time.time()})
 
     def on_job_end(self, config: DictConfig, job_return: JobReturn, **kwargs: Any) -> None:

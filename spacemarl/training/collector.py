@@ -32,8 +32,9 @@ SEED_STRIDE = 1_000_003
 _WORKER_SEED: list[int] = []  # set in a worker process by its env factory; seeds that worker's policy sampler
 
 
-def validate_collector(cfg: Any, trains: bool) -> None:
-    """``collector.*`` checks: bad values and settings that would be ignored are errors."""
+def validate_collector(cfg: Any, trains: bool, remote_collection: bool = True) -> None:
+    """``collector.*`` checks: bad values and settings that would be ignored are errors. ``trains`` and
+    ``remote_collection``: the algorithm's class attributes (:class:`spacemarl.algorithms.base.Algorithm`)."""
     from spacemarl.errors import check_choice, check_range
     c = cfg.collector
     check_choice("collector.backend", c.backend, BACKENDS)
@@ -52,6 +53,10 @@ def validate_collector(cfg: Any, trains: bool) -> None:
         what = f"entry={cfg.entry}" if cfg.entry != "train" else f"algorithm={cfg.algorithm.name} (it does not train)"
         raise ConfigError(f"collector.backend={c.backend} would be ignored: {what} collects no training data; "
                           "valid here: collector.backend=direct")
+    if not remote_collection:
+        raise ConfigError(f"collector.backend={c.backend} cannot collect for algorithm={cfg.algorithm.name}: its "
+                          "exploring policy (warm-up, epsilon schedule) is remade every iteration, and the workers "
+                          "would keep the first one; valid here: collector.backend=direct")
     if cfg.budget.num_envs % c.workers:
         raise ConfigError(f"budget.num_envs={cfg.budget.num_envs} must be a multiple of collector.workers={c.workers} "
                           "(each worker steps num_envs / workers worlds)")

@@ -277,3 +277,19 @@ def test_multiruns_starting_at_once_both_land_in_the_manifest(tmp_path):
     man = read_manifest(tmp_path)
     assert [s["started"] for s in man["sittings"]] == ["b", "a"]
     assert man["jobs"] == [["method=b", "seed=0"], ["method=a", "seed=0"]]
+
+
+def test_a_rerun_that_dies_is_incomplete_not_the_earlier_sittings_result(tmp_path):
+    """A finished cell is run again (a fix, more iterations) and killed before it ends: the report must not show
+    the earlier sitting's numbers as this cell's result; they are kept in summary.previous.json."""
+    from omegaconf import OmegaConf
+
+    from spacemarl.report.callback import ReportCallback
+    from spacemarl.report.collect import collect_jobs
+    sweep = tmp_path / "sweep"
+    d = make_job(sweep, ["+experiment=table3_3", "budget=smoke", "env.inclination_deg=0", "seed=0"], fe(10.0))
+    assert [j.status for j in collect_jobs(sweep)] == ["ok"]
+    ReportCallback().on_job_start(OmegaConf.create({"hydra": {"runtime": {"output_dir": str(d)}}}))
+    (job,) = collect_jobs(sweep)  # the process is now killed: no summary.json, no error.txt
+    assert job.status == "incomplete"
+    assert json.loads((d / "summary.previous.json").read_text())["final_eval"]["reward"] == 10.0

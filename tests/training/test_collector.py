@@ -36,6 +36,9 @@ def _cfg(*overrides: str):
     (["collector.backend=process", "collector.workers=2", "entry=game.table5_3"], r"would be ignored: entry=game"),
     (["collector.backend=process", "collector.ray_address=auto"], r"collector.ray_address='auto' needs collector.backend=ray"),
     (["collector.ray_address=auto"], r"needs collector.backend=ray"),
+    (["collector.backend=process", "collector.workers=2", "+method=vdn"],
+     r"collector.backend=process cannot collect for algorithm=vdn.*valid here: collector.backend=direct"),
+    (["collector.backend=ray", "collector.workers=2", "+method=transfqmix"], r"cannot collect for algorithm=transfqmix"),
 ])
 def test_collector_settings_that_would_be_ignored_are_errors(overrides, message):
     with pytest.raises(ConfigError, match=message):
