@@ -16,10 +16,11 @@ except ImportError:  # Windows
 
 
 def atomic_write(path: str | Path, write: Callable[[str], None], suffix: str = ".tmp") -> Path:
-    """Call ``write(tmp_path)`` then move the finished file over ``path``.
+    """Call ``write(tmp_path)``, flush it to disk, then move the finished file over ``path``.
 
-    ``suffix`` of the temporary file: writers that pick the format from the extension
-    (matplotlib, PIL) need the real one.
+    The file gets the mode a plain ``open`` would give it (0666 less the umask; a temporary file
+    starts as 0600), so that a shared sweep directory stays readable to its group. ``suffix`` of the
+    temporary file: writers that pick the format from the extension (matplotlib, PIL) need the real one.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -27,19 +28,35 @@ def atomic_write(path: str | Path, write: Callable[[str], None], suffix: str = "
     os.close(fd)
     try:
         write(tmp)
+        _fsync(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+    if fcntl is not None:  # POSIX: make the rename itself durable
+        _fsync(path.parent)
     return path
+
+
+def _fsync(path: str | Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
     def w(tmp: str) -> None:
         with open(tmp, "w") as f:
             f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
     return atomic_write(path, w)
 
 
