@@ -10,6 +10,11 @@ from spacemarl.errors import ConfigError
 from spacemarl.utils.io import atomic_write
 
 CHECKPOINT_NAME = "checkpoint.pt"
+# RunConfig fields that may change between a run's sittings: where and how it runs and logs, its length
+# (total_frames only sets the number of iterations: a run can be extended), and the evaluations after
+# training; everything else defines the run, and a resumed run must keep it
+RESUMABLE_CHANGES = ("resume", "run_dir", "threads", "device", "logger", "collector", "budget.total_frames",
+                     "budget.checkpoint_every", "budget.checkpoint_minutes", "eval_n_agents", "eval_detail")
 FORMAT_VERSION = 2  # 2: per-algorithm state under "algorithm", per-group networks
 
 
@@ -34,6 +39,34 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "algorithm" not in payload:
         raise ConfigError(f"checkpoint={str(p)!r} is not a spacemarl checkpoint (format {FORMAT_VERSION})")
     return payload
+
+
+def check_resume_config(saved: dict[str, Any] | None, current: dict[str, Any], path: str | Path) -> None:
+    """Refuse ``resume=true`` when the run's settings (``asdict(RunConfig)``) differ from the checkpoint's:
+    the restored optimiser, counters and schedules would silently keep the old ones. Fields in
+    :data:`RESUMABLE_CHANGES` may differ; a field only one side has (the code gained or lost it between
+    sittings) is not compared."""
+    if saved is None:
+        return
+    old, new = _flatten(saved), _flatten(current)
+    allowed = tuple(RESUMABLE_CHANGES)
+    changed = [k for k in sorted(old.keys() & new.keys())
+               if old[k] != new[k] and not any(k == a or k.startswith(a + ".") for a in allowed)]
+    if changed:
+        diffs = "; ".join(f"{k}={old[k]!r} there, {new[k]!r} now" for k in changed)
+        raise ConfigError(f"resume=true: {path} was written by a run with other settings ({diffs}). Resume with "
+                          f"the checkpoint's settings, or start a new run (resume=false, or another run directory); "
+                          f"settings that may change on resume: {', '.join(RESUMABLE_CHANGES)}")
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def load_weights(module: torch.nn.Module, state: dict[str, torch.Tensor], what: str, source: str) -> None:

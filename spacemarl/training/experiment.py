@@ -15,7 +15,7 @@ from tqdm import tqdm
 
 from spacemarl.algorithms import algorithm_entry
 from spacemarl.envs import build_env
-from spacemarl.training.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+from spacemarl.training.checkpoint import CHECKPOINT_NAME, check_resume_config, load_checkpoint, save_checkpoint
 from spacemarl.training.collector import make_collector
 from spacemarl.training.evaluation import evaluate
 from spacemarl.training.loggers import make_logger
@@ -49,7 +49,9 @@ class Experiment:
             ck = load_checkpoint(cfg.init_from)
             self.algorithm.init_from(ck["algorithm"], cfg.init_from)
         if cfg.resume and (self.run_dir / CHECKPOINT_NAME).exists():
-            self._restore(load_checkpoint(self.run_dir / CHECKPOINT_NAME))
+            ck = load_checkpoint(self.run_dir / CHECKPOINT_NAME)
+            check_resume_config(ck.get("config"), asdict(cfg), self.run_dir / CHECKPOINT_NAME)
+            self._restore(ck)
 
     # ---------------------------------------------------------------- checkpoints
     def _payload(self) -> dict:

@@ -78,6 +78,20 @@ def test_resume_continues_exactly(tmp_path, algorithm, model, info_mode):
     assert _rows(tmp_path / "full" / "metrics.csv") == _rows(tmp_path / "part" / "metrics.csv")
 
 
+def test_resume_with_other_settings_is_an_error_naming_them(tmp_path):
+    """The restored optimiser would keep the old learning rate (and other settings the old schedule): a resume whose
+    run-defining settings differ from the checkpoint's is refused, naming each one; where it runs may change."""
+    from spacemarl.training.experiment import Experiment
+    part = make_cfg(tmp_path, "rmappo", "mlp", "local", epochs=1, total_frames=16 * 50)
+    train(part)
+    other = replace(part, resume=True, seed=3, algorithm=replace(part.algorithm, lr=part.algorithm.lr / 10))
+    with pytest.raises(ConfigError, match=rf"algorithm.lr={part.algorithm.lr!r} there, {part.algorithm.lr / 10!r} "
+                                          r"now; seed=0 there, 3 now\)"):
+        Experiment(other)
+    same = replace(part, resume=True, threads=1, budget=replace(part.budget, total_frames=2 * 16 * 50))
+    assert Experiment(same).iteration == 1
+
+
 def test_wall_time_checkpoints_let_a_crashed_run_resume_exactly(tmp_path, monkeypatch):
     """budget.checkpoint_minutes saves between the checkpoint_every iterations (0: only those and the end);
     a run that dies after such a checkpoint resumes to the uninterrupted run's state and log rows."""
