@@ -33,6 +33,7 @@ class Algorithm:
 
     trains: bool = True
     remote_collection: bool = True
+    episodes_per_iteration: int = 1  # whole episodes per world per iteration (the MAPPO family: a config field)
 
     def __init__(self, cfg: Any, env: Any, device: torch.device):
         """``cfg``: the whole RunConfig (``cfg.algorithm`` is this algorithm's config); ``env`` the training env."""
@@ -65,6 +66,8 @@ class Algorithm:
         """Start from another run's learned state (transfer): weights and normalisers, not optimisers."""
         raise NotImplementedError(f"{type(self).__name__} cannot start from a checkpoint")
 
-    def policy_from_state(self, state: dict[str, Any], env: Any) -> Policy:
-        """The greedy policy of a saved state, for an env that may differ in team size."""
-        raise NotImplementedError(f"{type(self).__name__} has no saved policy")
+    @classmethod
+    def policy_from_state(cls, state: dict[str, Any], env: Any) -> Policy:
+        """The greedy policy of a saved state (``python -m spacemarl.evaluate``, ``eval_n_agents``), for an
+        env that may differ in team size."""
+        raise NotImplementedError(f"{cls.__name__} has no saved policy")

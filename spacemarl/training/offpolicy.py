@@ -150,7 +150,6 @@ class OffPolicyAlgorithm(Algorithm):
     bootstraps_at_decisions = False  # True: y = r + gamma Q at the agent's next decision (decision_rewards)
     # the exploring policy is remade every iteration (warm-up, then the epsilon schedule): no remote workers
     remote_collection = False
-    episodes_per_iteration = 1
     stored_obs_keys = ("observation",)
 
     def __init__(self, cfg: Any, env: Any, device: torch.device):
