@@ -55,14 +55,18 @@ class Experiment:
 
     # ---------------------------------------------------------------- checkpoints
     def _payload(self) -> dict:
-        return {"algorithm": self.algorithm.state_dict(), "algorithm_name": self.cfg.algorithm.name,
-                "rng": {"torch": torch.get_rng_state(), "env": self.env.get_rng_state()},
+        rng = {"torch": torch.get_rng_state(), "env": self.env.get_rng_state()}
+        if self.device.type == "cuda":  # the default CUDA generator: exploration noise drawn on the GPU
+            rng["cuda"] = torch.cuda.get_rng_state_all()
+        return {"algorithm": self.algorithm.state_dict(), "algorithm_name": self.cfg.algorithm.name, "rng": rng,
                 "counters": {"iteration": self.iteration, "frames": self.frames, "elapsed": self.elapsed},
                 "last_eval": self.last_eval, "config": asdict(self.cfg)}
 
     def _restore(self, ck: dict) -> None:
         self.algorithm.load_state_dict(ck["algorithm"])
         torch.set_rng_state(ck["rng"]["torch"])
+        if self.device.type == "cuda" and "cuda" in ck["rng"]:  # a run resumed on another device draws anew there
+            torch.cuda.set_rng_state_all(ck["rng"]["cuda"])
         self.env.set_rng_state(ck["rng"]["env"])
         c = ck["counters"]
         self.iteration, self.frames, self.elapsed = c["iteration"], c["frames"], c["elapsed"]

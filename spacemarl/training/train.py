@@ -22,18 +22,22 @@ def train(cfg: RunConfig) -> dict:
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    pre = {}
+    pre, pre_restored = {}, 0.0
     if cfg.pretrain_dynamics:
         pre_cfg = replace(cfg, env=replace(cfg.env, dynamics=cfg.pretrain_dynamics), pretrain_dynamics="",
                           budget=replace(cfg.budget, total_frames=cfg.budget.transfer_frames),
                           run_dir=str(run_dir / "pretrain"))
-        pre_eval, pre_frames = Experiment(pre_cfg).run()
+        pretraining = Experiment(pre_cfg)
+        pre_eval, pre_frames = pretraining.run()
+        pre_restored = pretraining.restored_elapsed
         pre = {"pretrain": {"dynamics": cfg.pretrain_dynamics, "frames": pre_frames, "final_eval": pre_eval}}
         cfg = replace(cfg, init_from=str(run_dir / "pretrain" / "checkpoint.pt"))
     experiment = Experiment(cfg)
     final, frames = experiment.run()
-    # a resumed run's wall time: this process's plus the training loop time of the sittings before it
-    summary = {"final_eval": final, "wall_time_s": time.time() - start + experiment.restored_elapsed, "frames": frames,
+    # a resumed run's wall time: this process's plus the training loop time of the sittings before it (the
+    # pre-training's too: it may have finished in an earlier sitting)
+    wall = time.time() - start + experiment.restored_elapsed + pre_restored
+    summary = {"final_eval": final, "wall_time_s": wall, "frames": frames,
                "algorithm": cfg.algorithm.name, "experiment": cfg.experiment, "seed": cfg.seed, **pre}
     if cfg.eval_n_agents or cfg.eval_detail:
         summary.update(_extra_evaluations(cfg, run_dir, experiment))

@@ -111,6 +111,14 @@ def test_resume_continues_exactly(tmp_path, name):
     check_resume_is_exact(tmp_path, full, 2 * 8 * 25)
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_resume_continues_exactly_on_cuda(tmp_path):
+    """On the GPU, epsilon-greedy and the warm-up draw from the default CUDA generator: the checkpoint restores it."""
+    full = replace(make_cfg(tmp_path / "full", "vdn", total_frames=4 * 8 * 25, eval_every=2, checkpoint_every=2),
+                   device="cuda")
+    check_resume_is_exact(tmp_path, full, 2 * 8 * 25)
+
+
 @pytest.mark.parametrize("name", LEARNERS)
 def test_nan_loss_is_a_clear_error(tmp_path, name):
     cfg = make_cfg(tmp_path, name)

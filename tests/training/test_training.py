@@ -92,6 +92,18 @@ def test_resume_with_other_settings_is_an_error_naming_them(tmp_path):
     assert Experiment(same).iteration == 1
 
 
+def test_a_resumed_transfer_runs_wall_time_counts_the_earlier_pretraining(tmp_path):
+    """The pre-training finished in an earlier sitting (its checkpoint says its loop ran 1e6 s): the resumed cell's
+    wall time includes it."""
+    cfg = make_cfg(tmp_path, "rmappo", "mlp", "local", epochs=1, total_frames=16 * 50, transfer_frames=16 * 50)
+    cfg = replace(cfg, pretrain_dynamics="ground")
+    assert train(cfg)["wall_time_s"] < 1e5
+    ck = load_checkpoint(tmp_path / "pretrain")
+    ck["counters"]["elapsed"] += 1e6
+    save_checkpoint(tmp_path / "pretrain" / "checkpoint.pt", ck)
+    assert train(replace(cfg, resume=True))["wall_time_s"] >= 1e6
+
+
 def test_wall_time_checkpoints_let_a_crashed_run_resume_exactly(tmp_path, monkeypatch):
     """budget.checkpoint_minutes saves between the checkpoint_every iterations (0: only those and the end);
     a run that dies after such a checkpoint resumes to the uninterrupted run's state and log rows."""
