@@ -14,7 +14,7 @@ import math
 import shlex
 from pathlib import Path
 
-from spacemarl.report.carry import (CARRIED_COLUMN, SEED_IDS_COLUMN, UNKNOWN_SEED, Carried, carry_into,
+from spacemarl.report.carry import (CARRIED_COLUMN, INCOMPLETE_COLUMN, SEED_IDS_COLUMN, UNDEFINED_COLUMN, UNKNOWN_SEED, Carried, carry_into,
                                    merge_seeds, provenance_lines, read_carried)
 from spacemarl.report.cells import (CellResult, _ordered, _split_row, evaluate_entry, matches, parse_printed,
                                     thesis_values)
@@ -95,14 +95,15 @@ def render_csv(table: Table, results: list[CellResult]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["table", "row", "column", "status", "ours_mean", "ours_std", "seeds_ok", "seeds_expected",
-                "seed_values", "thesis", "thesis_value", "problems", CARRIED_COLUMN, SEED_IDS_COLUMN])
+                "seed_values", "thesis", "thesis_value", "problems", CARRIED_COLUMN, SEED_IDS_COLUMN,
+                UNDEFINED_COLUMN, INCOMPLETE_COLUMN])
     for r in results:
         w.writerow([table.name, r.entry.row, r.entry.column, r.state,
                     "" if not r.values else repr(r.mean), "" if math.isnan(r.std) else repr(r.std),
                     len(r.values), r.expected, ";".join(repr(v) for v in r.values),
                     "" if r.thesis is None else r.thesis, "" if r.thesis is None else repr(parse_printed(r.thesis)),
                     " / ".join(r.problems), r.carried_from,
-                    "" if UNKNOWN_SEED in r.seeds_ok else ";".join(r.seeds_ok)])
+                    "" if UNKNOWN_SEED in r.seeds_ok else ";".join(r.seeds_ok), len(r.undefined), len(r.incomplete)])
     return buf.getvalue()
 
 

@@ -27,6 +27,8 @@ MARK = "†"
 CARRIED_COLUMN = "carried_from"  # report.csv column: the published folder a carried cell came from, else ""
 CARRIED_STATES = ("ok", "partial", "undefined", "failed")
 SEED_IDS_COLUMN = "seed_ids"  # report.csv column: the seed of each value in seed_values, ';'-separated
+UNDEFINED_COLUMN = "seeds_undefined"  # report.csv columns: how many seeds ran but give no value, and how many
+INCOMPLETE_COLUMN = "seeds_incomplete"  # did not finish (reports written before these columns lack them)
 UNKNOWN_SEED = "?"  # a carried value whose seed the published report did not record
 
 
@@ -142,9 +144,12 @@ def carry_into(result, row: dict) -> None:
     ids = published_seed_ids(row) or [UNKNOWN_SEED] * len(values)
     result.values, result.seeds_ok, result.problems = values, ids, problems
     missing = [f"carried {i}" for i in range(max(0, expected - len(values) - len(problems)))]
-    if row["status"] == "partial" and not problems:  # seeds without a value, no failure: they were incomplete
-        result.incomplete = missing
-    else:  # ok, or failed / partial beside failures: the seeds without a value were undefined
+    if row.get(UNDEFINED_COLUMN, "") != "" and row.get(INCOMPLETE_COLUMN, "") != "":
+        n_undefined = int(row[UNDEFINED_COLUMN])
+        result.undefined, result.incomplete = missing[:n_undefined], missing[n_undefined:]
+    elif row["status"] == "partial" and not problems:  # an older report: seeds without a value and no failure
+        result.incomplete = missing  # were incomplete;
+    else:  # beside failures (or none missing), they are taken as undefined
         result.undefined = missing
     result.expected = expected
     result.carried_from = row[CARRIED_COLUMN]

@@ -167,7 +167,28 @@ def test_seed_ids_that_do_not_match_the_values_are_an_error(tmp_path):
     old = sweep_with(tmp_path / "old", {(0, 0): 10.0, (0, 1): 20.0}, "python -m spacemarl.run old")
     report_main([str(old), "--quiet", "--publish", str(docs)])
     published = docs / "table3_3" / "report.csv"
-    published.write_text(published.read_text().replace(",0;1\n", ",0\n"))
+    text = published.read_text()
+    assert ",0;1," in text  # the seed_ids of the cell's rows
+    published.write_text(text.replace(",0;1,", ",0,"))
     new = sweep_with(tmp_path / "new", {(0, 2): 30.0}, "python -m spacemarl.run new")
     with pytest.raises(ValueError, match=r"1 seed_ids \('0'\) for 2 seed_values"):
         write_report(new, carry_over=docs)
+
+
+def test_a_carried_cell_keeps_its_failed_and_incomplete_seeds_apart(tmp_path):
+    """Seed 0 ok, seed 1 failed, seed 2 killed: carried into a sweep that does not run the cell, it still says one
+    failed and one incomplete (an older report.csv without the count columns made the killed seed 'undefined')."""
+    docs = tmp_path / "docs"
+    old = sweep_with(tmp_path / "old", {(0, 0): 10.0, (0, 1): "error"}, "python -m spacemarl.run old")
+    make_job(old, BASE + ["env.inclination_deg=0", "seed=2"])  # killed: incomplete
+    report_main([str(old), "--quiet", "--publish", str(docs)])
+    before = rows(old)[("Average reward", "0°")]
+    assert (before["seeds_undefined"], before["seeds_incomplete"]) == ("0", "1")
+    new = sweep_with(tmp_path / "new", {(28, 0): 5.0}, "python -m spacemarl.run new")
+    write_report(new, carry_over=docs)
+    after = rows(new)[("Average reward", "0°")]
+    assert after["carried_from"] == str(docs / "table3_3")
+    assert {k: after[k] for k in ("status", "seed_values", "seeds_expected", "seeds_undefined", "seeds_incomplete")} \
+        == {k: before[k] for k in ("status", "seed_values", "seeds_expected", "seeds_undefined", "seeds_incomplete")}
+    line = next(ln for ln in (new / "report.md").read_text().splitlines() if "| Average reward |" in ln)
+    assert "10.00 (1/3 seeds, **1 FAILED**) (1/3 seeds, 1 incomplete) †" in line and "defined" not in line, line
