@@ -18,7 +18,7 @@ from spacemarl.report.carry import (CARRIED_COLUMN, INCOMPLETE_COLUMN, SEED_IDS_
                                    merge_seeds, provenance_lines, read_carried)
 from spacemarl.report.cells import (CellResult, _ordered, _split_row, evaluate_entry, matches, parse_printed,
                                     thesis_values)
-from spacemarl.report.collect import NON_CELL_KEYS, Job, collect_jobs, override_map, read_manifest
+from spacemarl.report.collect import NON_CELL_KEYS, Job, cell_key, collect_jobs, override_map, read_manifest
 from spacemarl.report.plots import learning_curves, plot_bars, plot_curves
 from spacemarl.report.provenance import SITTINGS, hard_breaks, header_lines
 from spacemarl.report.tables import TABLES, Table
@@ -154,6 +154,7 @@ def write_report(sweep_dir: str | Path, table: str | None = None, carry_over: st
         plot_bars(spec, results, sweep_dir / "report.png")
     failed = [j for j in jobs if not j.ok]
     return {"table": name, "report": str(sweep_dir / "report.md"), "jobs": len(jobs), "failed_jobs": len(failed),
+            "failed_job_keys": [cell_key(j.overrides) for j in failed],
             "failed_cells": sum(r.state in ("failed", "partial", "incomplete") for r in results),
             "carried_cells": sum(bool(r.carried_from) for r in results), "markdown": md}
 

@@ -39,7 +39,8 @@ def sweep_jobs(config: DictConfig) -> list[list[str]]:
     """The override lists of the jobs this multirun launches (as the basic sweeper expands them)."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
-    params = OmegaConf.to_container(config.hydra.sweeper.get("params") or {}, resolve=True)
+    params = config.hydra.sweeper.get("params")  # None, or a DictConfig (an empty one is falsy)
+    params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
     args = [f"{k}={v}" for k, v in params.items()] + list(config.hydra.overrides.task)
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     return [list(job) for batch in batches for job in batch]
@@ -102,7 +103,16 @@ class ReportCallback(Callback):
         out = write_report(sweep_dir)
         print(out["markdown"])
         print(f"report: {out['report']}", file=sys.stderr)
-        if out["failed_jobs"]:
-            print(f"spacemarl: {out['failed_jobs']} of {out['jobs']} cells did not finish; they are marked in "
-                  f"{out['report']} with the commands that rerun them", file=sys.stderr)
+        try:  # this multirun's own cells decide its exit status; another sitting's may still be running
+            own = {cell_key(j) for j in sweep_jobs(config)}
+        except Exception:  # noqa: BLE001 - a sweeper this code does not know: every cell of the directory
+            own = set(out["failed_job_keys"])
+        mine = sum(k in own for k in out["failed_job_keys"])
+        others = out["failed_jobs"] - mine
+        if others:
+            print(f"spacemarl: {others} cells of {sweep_dir} that this multirun did not run are not finished (another "
+                  f"sitting may still be running them); see {out['report']}", file=sys.stderr)
+        if mine:
+            print(f"spacemarl: {mine} of this multirun's cells did not finish; they are marked in {out['report']} "
+                  "with the commands that rerun them", file=sys.stderr)
             sys.exit(1)

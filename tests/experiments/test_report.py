@@ -293,3 +293,26 @@ def test_a_rerun_that_dies_is_incomplete_not_the_earlier_sittings_result(tmp_pat
     (job,) = collect_jobs(sweep)  # the process is now killed: no summary.json, no error.txt
     assert job.status == "incomplete"
     assert json.loads((d / "summary.previous.json").read_text())["final_eval"]["reward"] == 10.0
+
+
+def test_a_multiruns_exit_status_counts_its_own_cells_only(tmp_path):
+    """Two sittings share a sweep directory: the one that ends first sees the other's cell unfinished (it may be
+    running). That is reported, but only this multirun's own unfinished cells make it exit with status 1."""
+    from omegaconf import OmegaConf
+
+    from spacemarl.report.callback import ReportCallback
+    sweep = tmp_path / "sweep"
+    base = ["+experiment=table3_3", "budget=smoke"]
+    make_job(sweep, base + ["env.inclination_deg=0", "seed=0"], fe(10.0))
+    make_job(sweep, base + ["env.inclination_deg=90", "seed=0"])  # the other sitting's: no summary yet
+
+    def end_of(inclination):
+        cfg = OmegaConf.create({"hydra": {"sweep": {"dir": str(sweep)}, "sweeper": {"params": {}},
+                                          "overrides": {"task": base + [f"env.inclination_deg={inclination}",
+                                                                        "seed=0"]}}})
+        ReportCallback().on_multirun_end(cfg)
+
+    end_of(0)  # its own cell is ok: no exit
+    with pytest.raises(SystemExit) as exc:
+        end_of(90)
+    assert exc.value.code == 1
