@@ -11,10 +11,12 @@ from spacemarl.utils.io import atomic_write
 
 CHECKPOINT_NAME = "checkpoint.pt"
 # RunConfig fields that may change between a run's sittings: where and how it runs and logs, its length
-# (total_frames only sets the number of iterations: a run can be extended), and the evaluations after
-# training; everything else defines the run, and a resumed run must keep it
+# (total_frames only sets the number of iterations: a run can be extended), the evaluations after
+# training, and which cells a table multirun runs (seeds, methods: a rerun with more seeds resumes the
+# others); everything else defines the run, and a resumed run must keep it
 RESUMABLE_CHANGES = ("resume", "run_dir", "threads", "device", "logger", "collector", "budget.total_frames",
-                     "budget.checkpoint_every", "budget.checkpoint_minutes", "eval_n_agents", "eval_detail")
+                     "budget.checkpoint_every", "budget.checkpoint_minutes", "eval_n_agents", "eval_detail",
+                     "seeds", "methods")
 FORMAT_VERSION = 2  # 2: per-algorithm state under "algorithm", per-group networks
 
 

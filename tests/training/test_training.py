@@ -88,7 +88,7 @@ def test_resume_with_other_settings_is_an_error_naming_them(tmp_path):
     with pytest.raises(ConfigError, match=rf"algorithm.lr={part.algorithm.lr!r} there, {part.algorithm.lr / 10!r} "
                                           r"now; seed=0 there, 3 now\)"):
         Experiment(other)
-    same = replace(part, resume=True, threads=1, budget=replace(part.budget, total_frames=2 * 16 * 50))
+    same = replace(part, resume=True, threads=1, seeds=3, budget=replace(part.budget, total_frames=2 * 16 * 50))
     assert Experiment(same).iteration == 1
 
 
