@@ -9,7 +9,8 @@
   is reported incomplete, not with the old numbers); when the
   job raised, its traceback in ``error.txt``. With ``keep_going`` (default) the failure is then
   recorded as the job's result instead of being re-raised, so that the other cells and the report
-  still run; the multirun exits with status 1 at the end when any cell failed.
+  still run; the multirun exits with status 1 at the end when any of its own cells did not finish
+  (another sitting's cells in the same directory are reported, but may still be running).
 * ``on_multirun_end``: write the report (:func:`spacemarl.report.write_report`).
 """
 from __future__ import annotations
