@@ -107,13 +107,13 @@ class ReportCallback(Callback):
         try:  # this multirun's own cells decide its exit status; another sitting's may still be running
             own = {cell_key(j) for j in sweep_jobs(config)}
         except Exception:  # noqa: BLE001 - a sweeper this code does not know: every cell of the directory
-            own = set(out["failed_job_keys"])
-        mine = sum(k in own for k in out["failed_job_keys"])
+            own = None
+        mine = sum(own is None or k in own for k in out["failed_job_keys"])
         others = out["failed_jobs"] - mine
         if others:
             print(f"spacemarl: {others} cells of {sweep_dir} that this multirun did not run are not finished (another "
                   f"sitting may still be running them); see {out['report']}", file=sys.stderr)
         if mine:
-            print(f"spacemarl: {mine} of this multirun's cells did not finish; they are marked in {out['report']} "
-                  "with the commands that rerun them", file=sys.stderr)
+            print(f"spacemarl: {mine} of {out['jobs'] if own is None else len(own)} cells did not finish; they are "
+                  f"marked in {out['report']} with the commands that rerun them", file=sys.stderr)
             sys.exit(1)

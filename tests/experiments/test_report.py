@@ -295,7 +295,7 @@ def test_a_rerun_that_dies_is_incomplete_not_the_earlier_sittings_result(tmp_pat
     assert json.loads((d / "summary.previous.json").read_text())["final_eval"]["reward"] == 10.0
 
 
-def test_a_multiruns_exit_status_counts_its_own_cells_only(tmp_path):
+def test_a_multiruns_exit_status_counts_its_own_cells_only(tmp_path, capsys):
     """Two sittings share a sweep directory: the one that ends first sees the other's cell unfinished (it may be
     running). That is reported, but only this multirun's own unfinished cells make it exit with status 1."""
     from omegaconf import OmegaConf
@@ -313,6 +313,7 @@ def test_a_multiruns_exit_status_counts_its_own_cells_only(tmp_path):
         ReportCallback().on_multirun_end(cfg)
 
     end_of(0)  # its own cell is ok: no exit
+    assert "1 cells of" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         end_of(90)
-    assert exc.value.code == 1
+    assert exc.value.code == 1 and "1 of 1 cells did not finish" in capsys.readouterr().err
