@@ -27,12 +27,12 @@ from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from spacemarl.report.collect import ERROR_FILE, MANIFEST, STATUS_FILE, cell_key, read_manifest
+from spacemarl.report.collect import (ERROR_FILE, MANIFEST, PREVIOUS_SUMMARY_FILE, STATUS_FILE, SUMMARY_FILE, cell_key,
+                                      read_manifest)
 from spacemarl.report.provenance import SITTINGS, sitting
 from spacemarl.utils.io import atomic_write_json, atomic_write_text, file_lock
 
 log = logging.getLogger(__name__)
-SUMMARY_FILE, PREVIOUS_SUMMARY_FILE = "summary.json", "summary.previous.json"
 MANIFEST_LOCK = f".{MANIFEST}.lock"  # in the sweep directory: held while the manifest is updated
 
 

@@ -22,6 +22,8 @@ import yaml
 MANIFEST = "sweep_manifest.json"
 ERROR_FILE = "error.txt"
 STATUS_FILE = "status.json"
+SUMMARY_FILE = "summary.json"
+PREVIOUS_SUMMARY_FILE = "summary.previous.json"  # an earlier sitting's summary, set aside when a rerun starts
 SEED_KEY = "seed"
 # override keys (and their sub-keys) that do not identify a cell
 NON_CELL_KEYS = ("experiment", "budget", "logger", "resume", "seeds", "methods", "threads", "device", "eval_episodes")
@@ -81,9 +83,9 @@ def _read_job(path: Path) -> Job:
     if (path / ERROR_FILE).exists():
         job.status = "failed"
         job.error = (path / ERROR_FILE).read_text().strip()
-    elif (path / "summary.json").exists():
+    elif (path / SUMMARY_FILE).exists():
         try:
-            with open(path / "summary.json") as f:
+            with open(path / SUMMARY_FILE) as f:
                 job.summary = json.load(f)
             job.status = "ok"
         except (OSError, json.JSONDecodeError) as e:

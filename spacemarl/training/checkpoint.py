@@ -51,9 +51,8 @@ def check_resume_config(saved: dict[str, Any] | None, current: dict[str, Any], p
     if saved is None:
         return
     old, new = _flatten(saved), _flatten(current)
-    allowed = tuple(RESUMABLE_CHANGES)
     changed = [k for k in sorted(old.keys() & new.keys())
-               if old[k] != new[k] and not any(k == a or k.startswith(a + ".") for a in allowed)]
+               if old[k] != new[k] and not any(k == a or k.startswith(a + ".") for a in RESUMABLE_CHANGES)]
     if changed:
         diffs = "; ".join(f"{k}={old[k]!r} there, {new[k]!r} now" for k in changed)
         raise ConfigError(f"resume=true: {path} was written by a run with other settings ({diffs}). Resume with "
