@@ -66,7 +66,7 @@ def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sw
         elif j.summary:
             detail = f"{j.summary.get('frames', '?')} frames, {j.summary.get('wall_time_s', 0):.0f} s"
         lines.append(f"| `{name}` | {j.seed} | {'**' + j.status.upper() + '**' if not j.ok else 'ok'} | {detail} |")
-    bad = [j for j in jobs if not j.ok]
+    bad = [j for j in jobs if not j.ok and not j.running]
     if bad:
         lines += ["", "## Rerun the cells that did not finish", "",
                   "Each command reruns one cell into this sweep directory (add `resume=true` to continue from its "
@@ -74,6 +74,10 @@ def render_markdown(table: Table, results: list[CellResult], jobs: list[Job], sw
         for j in bad:
             lines.append(rerun_command(j, sweep_dir))
         lines.append("```")
+    running = sum(j.running for j in jobs)
+    if running:
+        lines += ["", f"{running} cell{'s are' if running > 1 else ' is'} still running (marked above); regenerate "
+                  "this report when they end."]
     return "\n".join(lines) + "\n"
 
 

@@ -4,9 +4,12 @@
   directory (a union over the sweep and later reruns into it), so that cells that never started
   are reported as missing rather than dropped; and this sitting's command, commit and machine
   (:mod:`spacemarl.report.provenance`), which the report prints as its header.
-* ``on_job_start`` / ``on_job_end`` (in the worker): ``status.json`` in the job directory (at the start,
-  an earlier sitting's ``summary.json`` moves to ``summary.previous.json``, so that a rerun that dies
-  is reported incomplete, not with the old numbers); when the
+* ``on_job_start`` / ``on_job_end`` (in the worker): the job holds its directory's run lock
+  (``.running.lock``) from start to end, so that a report can tell a running cell from a killed one
+  and a second process cannot run the same cell at once (it is refused, before it touches the
+  directory); ``status.json`` in the job directory (at the start, an earlier sitting's
+  ``summary.json`` moves to ``summary.previous.json``, so that a rerun that dies is reported
+  incomplete, not with the old numbers); when the
   job raised, its traceback in ``error.txt``. With ``keep_going`` (default) the failure is then
   recorded as the job's result instead of being re-raised, so that the other cells and the report
   still run; the multirun exits with status 1 at the end when any of its own cells did not finish
@@ -17,20 +20,21 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from spacemarl.report.collect import (ERROR_FILE, MANIFEST, PREVIOUS_SUMMARY_FILE, STATUS_FILE, SUMMARY_FILE, cell_key,
-                                      read_manifest)
+from spacemarl.report.collect import (ERROR_FILE, MANIFEST, PREVIOUS_SUMMARY_FILE, RUN_LOCK, STATUS_FILE, SUMMARY_FILE,
+                                      cell_key, read_manifest)
 from spacemarl.report.provenance import SITTINGS, sitting
-from spacemarl.utils.io import atomic_write_json, atomic_write_text, file_lock
+from spacemarl.utils.io import atomic_write_json, atomic_write_text, file_lock, hold_lock, lock_holder
 
 log = logging.getLogger(__name__)
 MANIFEST_LOCK = f".{MANIFEST}.lock"  # in the sweep directory: held while the manifest is updated
@@ -64,6 +68,10 @@ class ReportCallback(Callback):
     def __init__(self, keep_going: bool = True, report: bool = True, **_: Any) -> None:
         self.keep_going = keep_going
         self.report = report
+        self._run_locks: dict[Path, IO] = {}  # job directory -> its held run lock (this process's jobs)
+
+    def __getstate__(self) -> dict:  # sent to launcher workers before any job starts: no open files
+        return {**self.__dict__, "_run_locks": {}}
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(str(config.hydra.sweep.dir))
@@ -76,6 +84,13 @@ class ReportCallback(Callback):
 
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
         out = Path(str(config.hydra.runtime.output_dir))
+        owner = f"pid {os.getpid()} on {socket.gethostname()}, started {time.strftime('%Y-%m-%d %H:%M:%S %Z')}"
+        lock = hold_lock(out / RUN_LOCK, owner)
+        if lock is None:
+            raise RuntimeError(f"the cell {out} is already being run by {lock_holder(out / RUN_LOCK) or 'another process'}"
+                               f" (it holds {out / RUN_LOCK}); two runs of one cell would overwrite each other's "
+                               "checkpoints. Wait for it to end, or stop it and rerun with resume=true")
+        self._run_locks[out] = lock
         (out / ERROR_FILE).unlink(missing_ok=True)
         if (out / SUMMARY_FILE).exists():  # an earlier sitting's result: a rerun that dies must not report it
             os.replace(out / SUMMARY_FILE, out / PREVIOUS_SUMMARY_FILE)
@@ -95,6 +110,9 @@ class ReportCallback(Callback):
                 job_return._return_value = {"failed": True, "error": repr(err)}
         else:
             atomic_write_json(out / STATUS_FILE, {"status": "completed", "end": time.time()})
+        lock = self._run_locks.pop(out, None)
+        if lock is not None:
+            lock.close()
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if not self.report:

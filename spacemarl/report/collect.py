@@ -7,7 +7,8 @@ when the job starts). Its state:
 * ``failed``: ``error.txt`` exists (written by :class:`spacemarl.report.callback.ReportCallback`
   when the job raised);
 * ``failed`` too: neither, but the callback recorded the job as completed (``status.json``);
-* ``incomplete``: neither otherwise (the job was killed, interrupted, or is still running);
+* ``incomplete``: neither otherwise: the job is still running (a process holds its run lock,
+  ``.running.lock``; :attr:`Job.running`), or was killed or interrupted;
 * ``missing``: listed in the sweep manifest (``sweep_manifest.json``, every job the sweep or a
   later rerun into the same directory asked for) but no directory exists.
 """
@@ -19,11 +20,14 @@ from pathlib import Path
 
 import yaml
 
+from spacemarl.utils.io import lock_holder
+
 MANIFEST = "sweep_manifest.json"
 ERROR_FILE = "error.txt"
 STATUS_FILE = "status.json"
 SUMMARY_FILE = "summary.json"
 PREVIOUS_SUMMARY_FILE = "summary.previous.json"  # an earlier sitting's summary, set aside when a rerun starts
+RUN_LOCK = ".running.lock"  # held by the process running the job (spacemarl.utils.io.hold_lock)
 SEED_KEY = "seed"
 # override keys (and their sub-keys) that do not identify a cell
 NON_CELL_KEYS = ("experiment", "budget", "logger", "resume", "seeds", "methods", "threads", "device", "eval_episodes")
@@ -51,6 +55,7 @@ class Job:
     # the job's Hydra overrides (``hydra/launcher=submitit_slurm``, ``hydra.launcher.partition=...``):
     # a rerun command carries them, so that a cell of a cluster sweep is rerun on the cluster
     hydra_overrides: list[str] = field(default_factory=list)
+    running: bool = False  # an incomplete job whose process is alive (holds the job's run lock)
 
     @property
     def values(self) -> dict[str, str]:
@@ -95,7 +100,14 @@ def _read_job(path: Path) -> Job:
         job.error = f"the job completed ({STATUS_FILE}) but left no summary.json"
     else:
         job.status = "incomplete"
-        job.error = "no summary.json and no error.txt: the job was interrupted, killed, or is still running"
+        holder = lock_holder(path / RUN_LOCK)
+        job.running = holder is not None
+        if holder:
+            job.error = f"still running ({holder})"
+        elif (path / RUN_LOCK).exists():
+            job.error = "killed or interrupted: no summary.json, no error.txt, and no process holds its run lock"
+        else:  # started by a version without run locks
+            job.error = "no summary.json and no error.txt: the job was interrupted, killed, or is still running"
     return job
 
 

@@ -1,4 +1,4 @@
-"""Atomic file writes (a reader never sees a half-written file) and an inter-process file lock."""
+"""Atomic file writes (a reader never sees a half-written file) and inter-process file locks."""
 from __future__ import annotations
 
 import json
@@ -6,7 +6,7 @@ import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import IO, Any, Callable, Iterator
 
 try:
     import fcntl
@@ -64,6 +64,29 @@ def atomic_write_json(path: str | Path, obj: Any) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
+def _lock(f: IO, wait: bool) -> bool:
+    """Lock the open file ``f`` exclusively; False if ``wait`` is off and another process holds it."""
+    try:
+        if fcntl is not None:
+            fcntl.lockf(f, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        else:
+            f.seek(0)
+            msvcrt.locking(f.fileno(), msvcrt.LK_LOCK if wait else msvcrt.LK_NBLCK, 1)
+    except (BlockingIOError, PermissionError):  # held elsewhere (EAGAIN or EACCES, by platform)
+        if wait:
+            raise
+        return False
+    return True
+
+
+def _unlock(f: IO) -> None:
+    if fcntl is not None:
+        fcntl.lockf(f, fcntl.LOCK_UN)
+    else:
+        f.seek(0)
+        msvcrt.locking(f.fileno(), msvcrt.LK_UNLCK, 1)
+
+
 @contextmanager
 def file_lock(path: str | Path) -> Iterator[None]:
     """Hold an exclusive lock on the file ``path`` (created if missing) for the block, waiting for any
@@ -73,16 +96,44 @@ def file_lock(path: str | Path) -> Iterator[None]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as f:
-        if fcntl is not None:
-            fcntl.lockf(f, fcntl.LOCK_EX)
-        else:
-            f.seek(0)
-            msvcrt.locking(f.fileno(), msvcrt.LK_LOCK, 1)
+        _lock(f, wait=True)
         try:
             yield
         finally:
-            if fcntl is not None:
-                fcntl.lockf(f, fcntl.LOCK_UN)
-            else:
-                f.seek(0)
-                msvcrt.locking(f.fileno(), msvcrt.LK_UNLCK, 1)
+            _unlock(f)
+
+
+def hold_lock(path: str | Path, owner: str) -> IO | None:
+    """Lock the file ``path`` (created if missing) without waiting, and write ``owner`` into it: the
+    lock lasts until the returned file is closed or the process ends, however it ends (a killed
+    process's lock is released by the OS). None if another process holds it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    f = open(path, "a+")
+    if not _lock(f, wait=False):
+        f.close()
+        return None
+    f.seek(0)
+    f.truncate()
+    f.write(owner)
+    f.flush()
+    return f
+
+
+def lock_holder(path: str | Path) -> str | None:
+    """What the process holding the lock on ``path`` wrote into it (see :func:`hold_lock`); None if no
+    process holds it, the file does not exist or cannot be opened for writing (a lock needs that).
+    Not for a lock this process holds: POSIX locks do not exclude their own process, and closing
+    any handle of the file would release them."""
+    try:
+        f = open(path, "r+")
+    except OSError:
+        return None
+    with f:
+        if _lock(f, wait=False):
+            _unlock(f)
+            return None
+        try:
+            return f.read().strip() or "a process"
+        except OSError:  # Windows: the locked byte cannot be read
+            return "a process"

@@ -9,13 +9,16 @@ import time
 
 import pytest
 import yaml
+from hydra.core.utils import JobReturn, JobStatus
 
 from spacemarl.report import TABLES, parse_printed, thesis_values, write_report
 from spacemarl.report.__main__ import main as report_main
 from spacemarl.report.callback import MANIFEST_LOCK, add_to_manifest
 from spacemarl.report.collect import read_manifest
 from spacemarl.report.tables import improvement_per_scenario
-from spacemarl.utils.io import file_lock
+from spacemarl.utils.io import file_lock, lock_holder
+
+from tests.test_io import hold_in_child
 
 
 def make_job(sweep, overrides, summary=None, error=None, experiment="table3_3"):
@@ -317,3 +320,45 @@ def test_a_multiruns_exit_status_counts_its_own_cells_only(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         end_of(90)
     assert exc.value.code == 1 and "1 of 1 cells did not finish" in capsys.readouterr().err
+
+
+def test_a_running_cell_is_told_from_a_killed_one_and_cannot_be_run_twice(tmp_path):
+    """The job's process holds its run lock from on_job_start to on_job_end. While a (real, separate) process
+    holds it, the report says the cell is still running, gives no rerun command for it, and a second
+    on_job_start for that cell is refused before it touches the directory. Once that process is killed, the
+    cell reads as killed, with a rerun command."""
+    from omegaconf import OmegaConf
+
+    from spacemarl.report.callback import ReportCallback
+    from spacemarl.report.collect import RUN_LOCK, collect_jobs
+    sweep = tmp_path / "sweep"
+    base = ["+experiment=table3_3", "budget=smoke"]
+    d = make_job(sweep, base + ["env.inclination_deg=0", "seed=0"], fe(10.0))
+    make_job(sweep, base + ["env.inclination_deg=28", "seed=0"])  # started before run locks: state unknown
+    cfg = OmegaConf.create({"hydra": {"runtime": {"output_dir": str(d)}}})
+    child = hold_in_child(d / RUN_LOCK)  # the rerun of this cell, now running in another process
+    try:
+        (d / "summary.json").rename(d / "summary.previous.json")  # as its on_job_start did
+        with pytest.raises(RuntimeError, match="already being run by pid-of-the-child.*resume=true"):
+            ReportCallback().on_job_start(cfg)
+        assert not (d / "status.json").exists() and (d / "summary.previous.json").exists()
+        jobs = {j.path.name: j for j in collect_jobs(sweep)}
+        assert jobs[d.name].status == "incomplete" and jobs[d.name].running
+        assert jobs[d.name].error == "still running (pid-of-the-child)"
+        assert not jobs["env.inclination_deg=28,seed=0"].running
+        md = write_report(sweep)["markdown"]
+        assert "still running (pid-of-the-child)" in md and "1 cell is still running" in md
+        assert "env.inclination_deg=0 " not in md.split("## Rerun", 1)[1]
+        assert "env.inclination_deg=28 " in md.split("## Rerun", 1)[1]
+    finally:
+        child.kill()
+        child.wait(30)
+    (job,) = [j for j in collect_jobs(sweep) if j.path == d]
+    assert not job.running and job.error.startswith("killed or interrupted")
+    assert "env.inclination_deg=0 " in write_report(sweep)["markdown"].split("## Rerun", 1)[1]
+    cb = ReportCallback()  # now a rerun may start: it holds the lock until its end
+    cb.on_job_start(cfg)
+    assert lock_holder(d / RUN_LOCK) is None  # (this process's own lock: POSIX locks do not exclude it)
+    assert d in cb._run_locks and not cb._run_locks[d].closed
+    cb.on_job_end(cfg, JobReturn(status=JobStatus.COMPLETED))
+    assert d not in cb._run_locks
