@@ -27,6 +27,7 @@ class Experiment:
 
     def __init__(self, cfg: Any):
         self.cfg = cfg
+        self._process_start = time.time()
         self.device = torch.device(cfg.device)
         b = cfg.budget
         self.run_dir = Path(cfg.run_dir)
@@ -41,8 +42,10 @@ class Experiment:
             self.iterations = max(1, b.total_frames // self.frames_per_iter)
         else:
             self.episodes_per_iter, self.frames_per_iter, self.iterations = 0, 0, 0
-        self.iteration, self.frames, self.elapsed = 0, 0, 0.0
-        self.restored_elapsed = 0.0  # the earlier sittings' loop time, for a resumed run's wall time
+        self.iteration, self.frames, self.elapsed = 0, 0, 0.0  # elapsed: the training iterations' time
+        # a resumed run's earlier sittings, in wall time up to their last checkpoint (start-up, evaluations and
+        # checkpoints included; the work a killed sitting did after its last checkpoint is lost, and not counted)
+        self.restored_wall = 0.0
         self.last_eval: dict = {}
         self.collector = None  # collector.backend=process|ray: made when the run starts
         if cfg.init_from:
@@ -59,7 +62,8 @@ class Experiment:
         if self.device.type == "cuda":  # the default CUDA generator: exploration noise drawn on the GPU
             rng["cuda"] = torch.cuda.get_rng_state_all()
         return {"algorithm": self.algorithm.state_dict(), "algorithm_name": self.cfg.algorithm.name, "rng": rng,
-                "counters": {"iteration": self.iteration, "frames": self.frames, "elapsed": self.elapsed},
+                "counters": {"iteration": self.iteration, "frames": self.frames, "elapsed": self.elapsed,
+                             "wall_s": self.restored_wall + time.time() - self._process_start},
                 "last_eval": self.last_eval, "config": asdict(self.cfg)}
 
     def _restore(self, ck: dict) -> None:
@@ -70,7 +74,7 @@ class Experiment:
         self.env.set_rng_state(ck["rng"]["env"])
         c = ck["counters"]
         self.iteration, self.frames, self.elapsed = c["iteration"], c["frames"], c["elapsed"]
-        self.restored_elapsed = self.elapsed
+        self.restored_wall = c.get("wall_s", self.elapsed)  # checkpoints before wall_s: the loop time only
         self.last_eval = ck.get("last_eval", {})
 
     # ---------------------------------------------------------------- loop

@@ -29,14 +29,14 @@ def train(cfg: RunConfig) -> dict:
                           run_dir=str(run_dir / "pretrain"))
         pretraining = Experiment(pre_cfg)
         pre_eval, pre_frames = pretraining.run()
-        pre_restored = pretraining.restored_elapsed
+        pre_restored = pretraining.restored_wall
         pre = {"pretrain": {"dynamics": cfg.pretrain_dynamics, "frames": pre_frames, "final_eval": pre_eval}}
         cfg = replace(cfg, init_from=str(run_dir / "pretrain" / "checkpoint.pt"))
     experiment = Experiment(cfg)
     final, frames = experiment.run()
-    # a resumed run's wall time: this process's plus the training loop time of the sittings before it (the
+    # a resumed run's wall time: this process's plus the sittings' before it, up to their last checkpoints (the
     # pre-training's too: it may have finished in an earlier sitting)
-    wall = time.time() - start + experiment.restored_elapsed + pre_restored
+    wall = time.time() - start + experiment.restored_wall + pre_restored
     summary = {"final_eval": final, "wall_time_s": wall, "frames": frames,
                "algorithm": cfg.algorithm.name, "experiment": cfg.experiment, "seed": cfg.seed, **pre}
     if cfg.eval_n_agents or cfg.eval_detail:

@@ -1,6 +1,7 @@
 """Learner: smoke runs, a tiny problem that must be learned, resume, transfer, bad input."""
 import csv
 import math
+import time
 from dataclasses import replace
 
 import pytest
@@ -93,15 +94,38 @@ def test_resume_with_other_settings_is_an_error_naming_them(tmp_path):
 
 
 def test_a_resumed_transfer_runs_wall_time_counts_the_earlier_pretraining(tmp_path):
-    """The pre-training finished in an earlier sitting (its checkpoint says its loop ran 1e6 s): the resumed cell's
+    """The pre-training finished in an earlier sitting (its checkpoint says it ran 1e6 s): the resumed cell's
     wall time includes it."""
     cfg = make_cfg(tmp_path, "rmappo", "mlp", "local", epochs=1, total_frames=16 * 50, transfer_frames=16 * 50)
     cfg = replace(cfg, pretrain_dynamics="ground")
     assert train(cfg)["wall_time_s"] < 1e5
     ck = load_checkpoint(tmp_path / "pretrain")
-    ck["counters"]["elapsed"] += 1e6
+    ck["counters"]["wall_s"] += 1e6
     save_checkpoint(tmp_path / "pretrain" / "checkpoint.pt", ck)
     assert train(replace(cfg, resume=True))["wall_time_s"] >= 1e6
+
+
+def test_a_checkpoints_wall_time_counts_evaluations_and_an_older_one_its_loop_time(tmp_path, monkeypatch):
+    """The wall time a checkpoint carries to the next sitting is the process's, evaluations included (each made
+    0.3 s slower here), not only the training iterations' (``elapsed``); a checkpoint written before that
+    counter existed resumes with its loop time."""
+    import spacemarl.training.experiment as experiment
+    real_evaluate = experiment.Experiment.evaluate
+
+    def slow_evaluate(self):
+        time.sleep(0.3)
+        return real_evaluate(self)
+
+    monkeypatch.setattr(experiment.Experiment, "evaluate", slow_evaluate)
+    cfg = make_cfg(tmp_path, "rmappo", "mlp", "local", epochs=1, total_frames=2 * 16 * 50, eval_every=1)
+    train(cfg)
+    c = load_checkpoint(tmp_path)["counters"]
+    assert c["wall_s"] >= c["elapsed"] + 2 * 0.3  # two evaluations before the final checkpoint
+    old = load_checkpoint(tmp_path)
+    del old["counters"]["wall_s"]
+    old["counters"]["elapsed"] += 1e6
+    save_checkpoint(tmp_path / "checkpoint.pt", old)
+    assert experiment.Experiment(replace(cfg, resume=True)).restored_wall == c["elapsed"] + 1e6
 
 
 def test_wall_time_checkpoints_let_a_crashed_run_resume_exactly(tmp_path, monkeypatch):
@@ -131,8 +155,8 @@ def test_wall_time_checkpoints_let_a_crashed_run_resume_exactly(tmp_path, monkey
     with pytest.raises(Crash):
         train(part)
     assert saved == [1]  # iteration 1 by wall time; the process died at iteration 2's save
-    ck = load_checkpoint(tmp_path / "part")  # the crashed sitting: pretend its loop ran 1e6 s
-    ck["counters"]["elapsed"] += 1e6
+    ck = load_checkpoint(tmp_path / "part")  # the crashed sitting: pretend it ran 1e6 s
+    ck["counters"]["wall_s"] += 1e6
     real_save(tmp_path / "part" / "checkpoint.pt", ck)
     monkeypatch.setattr(experiment, "save_checkpoint", recording)
     summary = train(replace(part, resume=True))
