@@ -85,12 +85,18 @@ class ReportCallback(Callback):
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
         out = Path(str(config.hydra.runtime.output_dir))
         owner = f"pid {os.getpid()} on {socket.gethostname()}, started {time.strftime('%Y-%m-%d %H:%M:%S %Z')}"
-        lock = hold_lock(out / RUN_LOCK, owner)
-        if lock is None:
-            raise RuntimeError(f"the cell {out} is already being run by {lock_holder(out / RUN_LOCK) or 'another process'}"
-                               f" (it holds {out / RUN_LOCK}); two runs of one cell would overwrite each other's "
-                               "checkpoints. Wait for it to end, or stop it and rerun with resume=true")
-        self._run_locks[out] = lock
+        try:
+            lock = hold_lock(out / RUN_LOCK, owner)
+        except OSError as e:
+            log.warning("cannot lock %s (%s): on this filesystem a report cannot tell this cell running from killed, "
+                        "and a second run of it is not refused", out / RUN_LOCK, e)
+        else:
+            if lock is None:
+                raise RuntimeError(f"the cell {out} is already being run by "
+                                   f"{lock_holder(out / RUN_LOCK) or 'another process'} (it holds {out / RUN_LOCK}); "
+                                   "two runs of one cell would overwrite each other's checkpoints. Wait for it to "
+                                   "end, or stop it and rerun with resume=true")
+            self._run_locks[out] = lock
         (out / ERROR_FILE).unlink(missing_ok=True)
         if (out / SUMMARY_FILE).exists():  # an earlier sitting's result: a rerun that dies must not report it
             os.replace(out / SUMMARY_FILE, out / PREVIOUS_SUMMARY_FILE)

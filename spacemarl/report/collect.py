@@ -100,13 +100,16 @@ def _read_job(path: Path) -> Job:
         job.error = f"the job completed ({STATUS_FILE}) but left no summary.json"
     else:
         job.status = "incomplete"
-        holder = lock_holder(path / RUN_LOCK)
+        try:
+            holder, lockable = lock_holder(path / RUN_LOCK), (path / RUN_LOCK).exists()
+        except OSError:  # a filesystem without record locks
+            holder, lockable = None, False
         job.running = holder is not None
         if holder:
             job.error = f"still running ({holder})"
-        elif (path / RUN_LOCK).exists():
+        elif lockable:
             job.error = "killed or interrupted: no summary.json, no error.txt, and no process holds its run lock"
-        else:  # started by a version without run locks
+        else:  # started by a version without run locks, or on a filesystem without them
             job.error = "no summary.json and no error.txt: the job was interrupted, killed, or is still running"
     return job
 

@@ -110,7 +110,12 @@ def hold_lock(path: str | Path, owner: str) -> IO | None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     f = open(path, "a+")
-    if not _lock(f, wait=False):
+    try:
+        held = _lock(f, wait=False)
+    except OSError:  # the filesystem has no record locks (ENOLCK, EOPNOTSUPP)
+        f.close()
+        raise
+    if not held:
         f.close()
         return None
     f.seek(0)
@@ -122,7 +127,8 @@ def hold_lock(path: str | Path, owner: str) -> IO | None:
 
 def lock_holder(path: str | Path) -> str | None:
     """What the process holding the lock on ``path`` wrote into it (see :func:`hold_lock`); None if no
-    process holds it, the file does not exist or cannot be opened for writing (a lock needs that).
+    process holds it, the file does not exist or cannot be opened for writing (a lock needs that);
+    OSError where the filesystem has no record locks.
     Not for a lock this process holds: POSIX locks do not exclude their own process, and closing
     any handle of the file would release them."""
     try:

@@ -362,3 +362,27 @@ def test_a_running_cell_is_told_from_a_killed_one_and_cannot_be_run_twice(tmp_pa
     assert d in cb._run_locks and not cb._run_locks[d].closed
     cb.on_job_end(cfg, JobReturn(status=JobStatus.COMPLETED))
     assert d not in cb._run_locks
+
+
+def test_on_a_filesystem_without_record_locks_a_cell_still_runs_and_its_state_is_unknown(tmp_path, monkeypatch,
+                                                                                          caplog):
+    """lockf fails with ENOLCK (an NFS mount without lockd): the job starts with a warning instead of dying, and
+    the report says it cannot tell a running cell from a killed one."""
+    import errno
+    import fcntl
+
+    from omegaconf import OmegaConf
+
+    from spacemarl.report.callback import ReportCallback
+    from spacemarl.report.collect import collect_jobs
+
+    def no_locks(*_):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "lockf", no_locks)
+    d = make_job(tmp_path, ["+experiment=table3_3", "budget=smoke", "env.inclination_deg=0", "seed=0"])
+    ReportCallback().on_job_start(OmegaConf.create({"hydra": {"runtime": {"output_dir": str(d)}}}))
+    assert json.loads((d / "status.json").read_text())["status"] == "running"
+    assert "cannot lock" in caplog.text and "No locks available" in caplog.text
+    (job,) = collect_jobs(tmp_path)
+    assert job.status == "incomplete" and not job.running and "or is still running" in job.error
